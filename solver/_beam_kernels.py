@@ -1,0 +1,296 @@
+"""Compiled element loops of the director beam (paper eqs. (2)-(4)), on flat arrays.
+
+Layout: control point a owns 12 consecutive coordinates ``[r, d1, d2, d3]``; ``eldof[e]`` lists
+the 12(p+1) coordinates of element e. ``N``, ``dN`` are (elements, gauss, p+1) tables, ``w`` the
+xi-weights, ``J`` = |r0'| at the Gauss points. Strains (paper, after eq. (2)):
+``Gamma_i = r'.d_i / J`` and ``K_i = 1/2 eps_ijk d_k.d_j' / J = (d_k.d_j' - d_j.d_k') / (2 J)``
+for cyclic (i, j, k). The material law is quadratic (notes, item 5) with stiffnesses
+``kG = (EA, GA, GA)`` and ``kK = (G I_p, E I_2, E I_3)``.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+# cyclic (i, j, k) for K_i = (d_k . d_j' - d_j . d_k') / (2 J)
+_CYC = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1]], dtype=np.int64)
+# the six orthonormality pairs g_ij = d_i . d_j - delta_ij, i <= j (paper, before eq. (4))
+PAIRS = np.array([[0, 0], [1, 1], [2, 2], [0, 1], [0, 2], [1, 2]], dtype=np.int64)
+
+
+@nb.njit(cache=True, inline="always")
+def _point_fields(qe, Ng, dNg, nn):
+    """r', d_i, d_i' at one Gauss point from the element's control points."""
+    rp = np.zeros(3)
+    d = np.zeros((3, 3))
+    dp = np.zeros((3, 3))
+    for a in range(nn):
+        o = 12 * a
+        for x in range(3):
+            rp[x] += dNg[a] * qe[o + x]
+            for i in range(3):
+                v = qe[o + 3 + 3 * i + x]
+                d[i, x] += Ng[a] * v
+                dp[i, x] += dNg[a] * v
+    return rp, d, dp
+
+
+@nb.njit(cache=True, inline="always")
+def _strains(rp, d, dp, J, cyc):
+    G = np.zeros(3)
+    K = np.zeros(3)
+    for i in range(3):
+        G[i] = (rp[0] * d[i, 0] + rp[1] * d[i, 1] + rp[2] * d[i, 2]) / J
+        j, k = cyc[i, 1], cyc[i, 2]
+        s = 0.0
+        for x in range(3):
+            s += d[k, x] * dp[j, x] - d[j, x] * dp[k, x]
+        K[i] = 0.5 * s / J
+    return G, K
+
+
+@nb.njit(cache=True)
+def strains(q, eldof, N, dN, J):
+    """Gamma[e, g, i] and K[e, g, i] at every Gauss point."""
+    ne, ng, nn = N.shape
+    Gam = np.zeros((ne, ng, 3))
+    Kap = np.zeros((ne, ng, 3))
+    for e in range(ne):
+        qe = q[eldof[e]]
+        for g in range(ng):
+            rp, d, dp = _point_fields(qe, N[e, g], dN[e, g], nn)
+            G, K = _strains(rp, d, dp, J[e, g], _CYC)
+            Gam[e, g] = G
+            Kap[e, g] = K
+    return Gam, Kap
+
+
+@nb.njit(cache=True, inline="always")
+def _strain_gradients(rp, d, dp, J, cyc):
+    """dS[s, v, x]: derivative of strain s (Gamma_0..2, K_0..2) by point variable v, component x.
+
+    Point variables v: 0 = r', 1..3 = d_1..d_3, 4..6 = d_1'..d_3'.
+    """
+    dS = np.zeros((6, 7, 3))
+    for i in range(3):
+        for x in range(3):
+            dS[i, 0, x] = d[i, x] / J
+            dS[i, 1 + i, x] = rp[x] / J
+        j, k = cyc[i, 1], cyc[i, 2]
+        for x in range(3):
+            dS[3 + i, 1 + k, x] += 0.5 * dp[j, x] / J
+            dS[3 + i, 4 + j, x] += 0.5 * d[k, x] / J
+            dS[3 + i, 1 + j, x] -= 0.5 * dp[k, x] / J
+            dS[3 + i, 4 + k, x] -= 0.5 * d[j, x] / J
+    return dS
+
+
+@nb.njit(cache=True)
+def internal_forces(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, nq):
+    """f_int = -dE/dq with E = int W J dxi (paper eq. (2)), and the strain energy E."""
+    ne, ng, nn = N.shape
+    f = np.zeros(nq)
+    E = 0.0
+    for e in range(ne):
+        qe = q[eldof[e]]
+        fe = np.zeros(12 * nn)
+        for g in range(ng):
+            if w[e, g] == 0.0:
+                continue
+            Ng, dNg = N[e, g], dN[e, g]
+            Jg = J[e, g]
+            rp, d, dp = _point_fields(qe, Ng, dNg, nn)
+            G, K = _strains(rp, d, dp, Jg, _CYC)
+            dS = _strain_gradients(rp, d, dp, Jg, _CYC)
+            # point gradient of J W: sum_s C_s (s - s0) J dS[s]
+            pg = np.zeros((7, 3))
+            for s in range(6):
+                if s < 3:
+                    c = kG[s] * (G[s] - Gam0[e, g, s])
+                    E += 0.5 * w[e, g] * Jg * kG[s] * (G[s] - Gam0[e, g, s]) ** 2
+                else:
+                    c = kK[s - 3] * (K[s - 3] - Kap0[e, g, s - 3])
+                    E += 0.5 * w[e, g] * Jg * kK[s - 3] * (K[s - 3] - Kap0[e, g, s - 3]) ** 2
+                for v in range(7):
+                    for x in range(3):
+                        pg[v, x] += c * Jg * dS[s, v, x]
+            for a in range(nn):
+                o = 12 * a
+                for x in range(3):
+                    fe[o + x] -= w[e, g] * dNg[a] * pg[0, x]
+                    for i in range(3):
+                        fe[o + 3 + 3 * i + x] -= w[e, g] * (Ng[a] * pg[1 + i, x] + dNg[a] * pg[4 + i, x])
+        for m in range(12 * nn):
+            f[eldof[e, m]] += fe[m]
+    return f, E
+
+
+@nb.njit(cache=True)
+def stiffness(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK):
+    """Element blocks Ke[e] of K = d^2 E / dq^2 (the internal-force Jacobian is -K)."""
+    ne, ng, nn = N.shape
+    nd = 12 * nn
+    Ke = np.zeros((ne, nd, nd))
+    Gs = np.zeros((6, nd))
+    for e in range(ne):
+        qe = q[eldof[e]]
+        for g in range(ng):
+            wg = w[e, g]
+            if wg == 0.0:
+                continue
+            Ng, dNg = N[e, g], dN[e, g]
+            Jg = J[e, g]
+            rp, d, dp = _point_fields(qe, Ng, dNg, nn)
+            G, K = _strains(rp, d, dp, Jg, _CYC)
+            dS = _strain_gradients(rp, d, dp, Jg, _CYC)
+            Gs[:, :] = 0.0
+            for s in range(6):
+                for a in range(nn):
+                    o = 12 * a
+                    for x in range(3):
+                        Gs[s, o + x] = dNg[a] * dS[s, 0, x]
+                        for i in range(3):
+                            Gs[s, o + 3 + 3 * i + x] = Ng[a] * dS[s, 1 + i, x] + dNg[a] * dS[s, 4 + i, x]
+            # first-order part: sum_s C_s J G_s G_s^T
+            for s in range(6):
+                cs = wg * Jg * (kG[s] if s < 3 else kK[s - 3])
+                for m in range(nd):
+                    gm = cs * Gs[s, m]
+                    if gm != 0.0:
+                        for n in range(nd):
+                            Ke[e, m, n] += gm * Gs[s, n]
+            # second-order part: C_s (s - s0) J d^2 s
+            for i in range(3):
+                cg = wg * kG[i] * (G[i] - Gam0[e, g, i])            # J * (1/J)
+                ck = 0.5 * wg * kK[i] * (K[i] - Kap0[e, g, i])      # J * (1/(2J))
+                j, k = _CYC[i, 1], _CYC[i, 2]
+                for a in range(nn):
+                    for b in range(nn):
+                        vg = cg * dNg[a] * Ng[b]
+                        vk = ck * Ng[a] * dNg[b]
+                        for x in range(3):
+                            # Gamma_i: (r', d_i)
+                            m, n = 12 * a + x, 12 * b + 3 + 3 * i + x
+                            Ke[e, m, n] += vg
+                            Ke[e, n, m] += vg
+                            # K_i: +(d_k, d_j') and -(d_j, d_k')
+                            m, n = 12 * a + 3 + 3 * k + x, 12 * b + 3 + 3 * j + x
+                            Ke[e, m, n] += vk
+                            Ke[e, n, m] += vk
+                            m, n = 12 * a + 3 + 3 * j + x, 12 * b + 3 + 3 * k + x
+                            Ke[e, m, n] -= vk
+                            Ke[e, n, m] -= vk
+    return Ke
+
+
+@nb.njit(cache=True)
+def ortho_constraints(q, eldof, N, w, nla):
+    """g[6A + p] = int N_A (d_i . d_j - delta_ij) dxi for the pairs p = (i, j) (paper eq. (4))."""
+    ne, ng, nn = N.shape
+    g = np.zeros(nla)
+    for e in range(ne):
+        qe = q[eldof[e]]
+        for gp in range(ng):
+            Ng = N[e, gp]
+            d = np.zeros((3, 3))
+            for a in range(nn):
+                for i in range(3):
+                    for x in range(3):
+                        d[i, x] += Ng[a] * qe[12 * a + 3 + 3 * i + x]
+            for p in range(6):
+                i, j = PAIRS[p, 0], PAIRS[p, 1]
+                v = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2] - (1.0 if i == j else 0.0)
+                for a in range(nn):
+                    g[6 * (e + a) + p] += w[e, gp] * Ng[a] * v
+    return g
+
+
+@nb.njit(cache=True)
+def ortho_jacobian(q, eldof, N, w):
+    """Element blocks Ge[e, 6a + p, m] = d g_(A,p) / d q_m for A = e + a and the element's q_m."""
+    ne, ng, nn = N.shape
+    Ge = np.zeros((ne, 6 * nn, 12 * nn))
+    for e in range(ne):
+        qe = q[eldof[e]]
+        for gp in range(ng):
+            Ng = N[e, gp]
+            d = np.zeros((3, 3))
+            for a in range(nn):
+                for i in range(3):
+                    for x in range(3):
+                        d[i, x] += Ng[a] * qe[12 * a + 3 + 3 * i + x]
+            for a in range(nn):
+                for p in range(6):
+                    i, j = PAIRS[p, 0], PAIRS[p, 1]
+                    for b in range(nn):
+                        c = w[e, gp] * Ng[a] * Ng[b]
+                        for x in range(3):
+                            Ge[e, 6 * a + p, 12 * b + 3 + 3 * i + x] += c * d[j, x]
+                            Ge[e, 6 * a + p, 12 * b + 3 + 3 * j + x] += c * d[i, x]
+    return Ge
+
+
+@nb.njit(cache=True)
+def _multiplier_fields(lae, Ng, nn):
+    """Lambda[i, j] at a Gauss point: the interpolated multiplier, weighted as d(d_i.d_j)/d(d_i)."""
+    L = np.zeros((3, 3))
+    for a in range(nn):
+        for p in range(6):
+            i, j = PAIRS[p, 0], PAIRS[p, 1]
+            v = Ng[a] * lae[6 * a + p]
+            if i == j:
+                L[i, i] += 2.0 * v
+            else:
+                L[i, j] += v
+                L[j, i] += v
+    return L
+
+
+@nb.njit(cache=True)
+def ortho_forces(q, la, eldof, N, w, nq):
+    """W lambda = g_q^T lambda: the constraint forces on the directors."""
+    ne, ng, nn = N.shape
+    f = np.zeros(nq)
+    for e in range(ne):
+        qe = q[eldof[e]]
+        lae = la[6 * e: 6 * (e + nn)]
+        for gp in range(ng):
+            Ng = N[e, gp]
+            d = np.zeros((3, 3))
+            for a in range(nn):
+                for i in range(3):
+                    for x in range(3):
+                        d[i, x] += Ng[a] * qe[12 * a + 3 + 3 * i + x]
+            L = _multiplier_fields(lae, Ng, nn)
+            for b in range(nn):
+                for i in range(3):
+                    for x in range(3):
+                        s = 0.0
+                        for j in range(3):
+                            s += L[i, j] * d[j, x]
+                        f[eldof[e, 12 * b + 3 + 3 * i + x]] += w[e, gp] * Ng[b] * s
+    return f
+
+
+@nb.njit(cache=True)
+def ortho_forces_jacobian(la, eldof, N, w):
+    """Element blocks of d(W lambda)/dq; the constraints are quadratic, so this depends on lambda only."""
+    ne, ng, nn = N.shape
+    nd = 12 * nn
+    Ke = np.zeros((ne, nd, nd))
+    for e in range(ne):
+        lae = la[6 * e: 6 * (e + nn)]
+        for gp in range(ng):
+            Ng = N[e, gp]
+            L = _multiplier_fields(lae, Ng, nn)
+            for b in range(nn):
+                for c in range(nn):
+                    v = w[e, gp] * Ng[b] * Ng[c]
+                    for i in range(3):
+                        for j in range(3):
+                            lij = v * L[i, j]
+                            if lij != 0.0:
+                                for x in range(3):
+                                    Ke[e, 12 * b + 3 + 3 * i + x, 12 * c + 3 + 3 * j + x] += lij
+    return Ke

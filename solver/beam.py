@@ -1,0 +1,205 @@
+"""The constrained spatial nonlinear Timoshenko director beam (paper eqs. (2)-(4), its ref. [2]).
+
+Unknowns per B-spline control point: centreline r and directors d1, d2, d3 (12 coordinates).
+Orthonormality ``d_i . d_j = delta_ij`` holds weakly (eq. (4)) with multiplier fields discretized by
+the same cubic B-spline basis as the directors: six multipliers per control point, as the paper's
+authors do. Justification: the constraint has no derivatives, so its Jacobian is the director basis'
+Gram matrix weighted by the directors themselves, which has full row rank whenever the multiplier
+space lies in the director space; and 9 - 6 = 3 coordinates per control point remain, the count of a
+discrete rotation field (a lower multiplier degree would leave spurious director modes).
+
+Locking. With the full (p+1)-point Gauss rule the axial and shear terms of a coil this coarse
+(6.4 elements per turn, 56 degrees of arc each) lock: at 128 elements the spring's torsional
+stiffness comes out 2.07 times the open-coil value (it needs 512 elements to converge). The
+axial and shear energy (the Gamma_i terms) is therefore integrated with
+:meth:`solver.bspline.Mesh.reduced_rule` - one point per element and p - 1 more in the end
+elements, as many points as r' has coefficients: near the Kirchhoff limit the Gamma conditions then
+number about three per control point, the count that leaves the bending modes free, and none of
+r's modes escapes them (with one point per element alone, two hourglass modes free the bob and the
+axial stiffness vanishes). Bending, torsion, inertia and the constraints keep the full rule. At 128
+elements this gives the torsional stiffness within 0.01 % and the axial one within 0.5 % of theory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _beam_kernels as kern
+from .assembly import element_pattern
+from .bspline import Mesh, Quadrature
+from .system import Part
+
+
+@dataclass(frozen=True)
+class CrossSection:
+    """Material and section constants of the quadratic law (notes, items 5 and 6)."""
+
+    EA: float
+    GA2: float
+    GA3: float
+    GIp: float
+    EI2: float
+    EI3: float
+    rhoA: float       # A_rho0 of eq. (3)
+    rhoI2: float      # C^{22}_rho0
+    rhoI3: float      # C^{33}_rho0
+
+    @classmethod
+    def circular(cls, d: float, E: float, G: float, rho: float) -> "CrossSection":
+        A = np.pi * d**2 / 4
+        I2 = np.pi * d**4 / 64
+        Ip = np.pi * d**4 / 32
+        return cls(E * A, G * A, G * A, G * Ip, E * I2, E * I2, rho * A, rho * I2, rho * I2)
+
+    @property
+    def kGamma(self) -> np.ndarray:
+        return np.array([self.EA, self.GA2, self.GA3])
+
+    @property
+    def kKappa(self) -> np.ndarray:
+        return np.array([self.GIp, self.EI2, self.EI3])
+
+
+class DirectorBeam(Part):
+    """Director beam on a B-spline mesh; its reference (stress-free) state is ``Q0``.
+
+    ``Q0`` is (nbasis, 12): control points [r, d1, d2, d3], which must satisfy the weak
+    orthonormality constraints (see :func:`solver.reference.project_directors`).
+    ``gravity`` is the acceleration vector acting on the wire [m/s^2].
+    """
+
+    name = "beam"
+
+    def __init__(self, mesh: Mesh, section: CrossSection, Q0: np.ndarray, gravity=(0.0, 0.0, 0.0),
+                 axial_shear_rule: str = "reduced"):
+        self.mesh = mesh
+        self.section = section
+        self.nnodes = mesh.nbasis
+        self.nq = 12 * self.nnodes
+        self.nla = 6 * self.nnodes
+        self.q0 = np.ascontiguousarray(Q0, dtype=float).reshape(-1)
+        self.u0 = np.zeros(self.nq)
+        self.length_coordinates = np.tile(np.r_[np.ones(3, bool), np.zeros(9, bool)], self.nnodes)
+        nn = mesh.degree + 1
+        self.eldof = (12 * mesh.elnodes[:, :, None] + np.arange(12)[None, None, :]).reshape(mesh.elements, 12 * nn)
+        self.ella = (6 * mesh.elnodes[:, :, None] + np.arange(6)[None, None, :]).reshape(mesh.elements, 6 * nn)
+        self._N, self._dN, self._w = mesh.N, mesh.dN, mesh.w
+        self.J = self._metric(mesh.quadrature)
+        # strain-energy quadratures: bending and torsion (K_i) with the full Gauss rule; axial and
+        # shear strains (Gamma_i) with the reduced rule unless told otherwise (module docstring)
+        kG, kK, zero = section.kGamma, section.kKappa, np.zeros(3)
+        if axial_shear_rule == "reduced":
+            self._rules = [self._rule(mesh.quadrature, zero, kK), self._rule(mesh.reduced_rule(), kG, zero)]
+        elif axial_shear_rule == "full":
+            self._rules = [self._rule(mesh.quadrature, kG, kK)]
+        else:
+            raise ValueError(f"axial_shear_rule = {axial_shear_rule!r}: must be 'reduced' or 'full'")
+        self.Gamma0, self.K0 = self.strains(self.q0)
+        self._pat_qq = element_pattern(self.eldof)
+        self._pat_g = element_pattern(self.ella, self.eldof)
+        self._build_mass(np.asarray(gravity, dtype=float))
+
+    def _metric(self, rule: Quadrature) -> np.ndarray:
+        """J = |r0'| at the rule's points."""
+        r0p = np.einsum("ega,eak->egk", rule.dN, self.q0.reshape(-1, 12)[self.mesh.elnodes][:, :, 0:3])
+        return np.linalg.norm(r0p, axis=-1)
+
+    def _rule(self, rule: Quadrature, kG: np.ndarray, kK: np.ndarray) -> tuple:
+        """(N, dN, w, J, Gamma0, K0, kG, kK): one quadrature of the strain energy, reference strains included."""
+        J = self._metric(rule)
+        G0, K0 = kern.strains(self.q0, self.eldof, rule.N, rule.dN, J)
+        return (rule.N, rule.dN, rule.w, J, G0, K0, np.ascontiguousarray(kG), np.ascontiguousarray(kK))
+
+    # -- constant parts ------------------------------------------------------------------------
+    def _build_mass(self, gvec: np.ndarray) -> None:
+        mesh, s = self.mesh, self.section
+        wJ = self._w * self.J                                       # (ne, ng)
+        NN = np.einsum("eg,ega,egb->eab", wJ, self._N, self._N)     # (ne, nn, nn)
+        nn = mesh.degree + 1
+        Me = np.zeros((mesh.elements, 12 * nn, 12 * nn))
+        for field, rho in ((0, s.rhoA), (2, s.rhoI2), (3, s.rhoI3)):   # no d1 block (notes, item 8)
+            for x in range(3):
+                idx = 12 * np.arange(nn) + 3 * field + x
+                Me[:, idx[:, None], idx[None, :]] += rho * NN
+        self._M_vals = Me.ravel()
+        self.mass_matrix_elements = Me
+        fe = np.einsum("eg,ega->ea", wJ, self._N) * s.rhoA          # (ne, nn)
+        self._f_grav = np.zeros(self.nq)
+        for x in range(3):
+            np.add.at(self._f_grav, self.eldof[:, 12 * np.arange(nn) + x], fe * gvec[x])
+        self.mass = s.rhoA * wJ.sum()
+
+    # -- kinematics and strains -------------------------------------------------------------------
+    def strains(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Gamma_i and K_i (paper, after eq. (2)) at the Gauss points, shape (ne, ng, 3) each."""
+        return kern.strains(np.ascontiguousarray(q), self.eldof, self._N, self._dN, self.J)
+
+    def nodes(self, q: np.ndarray) -> np.ndarray:
+        """Control points as (nbasis, 12)."""
+        return q.reshape(self.nnodes, 12)
+
+    def centreline(self, q: np.ndarray, xi: np.ndarray) -> np.ndarray:
+        return self.mesh.evaluate(self.nodes(q)[:, 0:3], xi)
+
+    def frames(self, q: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centreline r(xi) (n, 3) and directors (n, 3, 3) with d_i = D[:, :, i]."""
+        vals = self.mesh.evaluate(self.nodes(q), xi)
+        return vals[:, 0:3], vals[:, 3:12].reshape(-1, 3, 3).transpose(0, 2, 1)
+
+    # -- the part interface --------------------------------------------------------------------
+    def M(self, t, q):
+        return self._pat_qq[0], self._pat_qq[1], self._M_vals
+
+    def h(self, t, q, u):
+        return self._internal(q)[0]
+
+    def _internal(self, q):
+        q = np.ascontiguousarray(q)
+        f, E = np.zeros(self.nq), 0.0
+        for rule in self._rules:
+            fr, Er = kern.internal_forces(q, self.eldof, *rule, self.nq)
+            f += fr
+            E += Er
+        return f, E
+
+    def h_q(self, t, q, u):
+        q = np.ascontiguousarray(q)
+        Ke = kern.stiffness(q, self.eldof, *self._rules[0])
+        for rule in self._rules[1:]:
+            Ke += kern.stiffness(q, self.eldof, *rule)
+        return self._pat_qq[0], self._pat_qq[1], -Ke.ravel()
+
+    def f_load(self, t, q):
+        return self._f_grav
+
+    def g(self, t, q):
+        return kern.ortho_constraints(np.ascontiguousarray(q), self.eldof, self._N, self._w, self.nla)
+
+    def g_q(self, t, q):
+        Ge = kern.ortho_jacobian(np.ascontiguousarray(q), self.eldof, self._N, self._w)
+        return self._pat_g[0], self._pat_g[1], Ge.ravel()
+
+    def W_la(self, t, q, la):
+        return kern.ortho_forces(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof, self._N,
+                                 self._w, self.nq)
+
+    def W_la_q(self, t, q, la):
+        Ke = kern.ortho_forces_jacobian(np.ascontiguousarray(la), self.eldof, self._N, self._w)
+        return self._pat_qq[0], self._pat_qq[1], Ke.ravel()
+
+    def strain_energy(self, q) -> float:
+        return self._internal(q)[1]
+
+    def energies(self, t, q, u):
+        Me = self.mass_matrix_elements
+        ue = u[self.eldof]
+        E_kin = 0.5 * np.einsum("em,emn,en->", ue, Me, ue)
+        return {"E_kin_spring": E_kin, "E_strain": self.strain_energy(q), "E_grav": -self._f_grav @ q}
+
+    # -- node frames for joints ----------------------------------------------------------------
+    def node_dofs(self, node: int) -> np.ndarray:
+        """Local coordinates of control point ``node`` (negative counts from the end)."""
+        node = node % self.nnodes
+        return 12 * node + np.arange(12)

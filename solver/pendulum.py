@@ -1,0 +1,176 @@
+"""The Wilberforce pendulum: fitted helical director beam, clamp, Cardan bob, gravity.
+
+Geometry (notes, items 1-3): the helix (1) rises along e3 from xi = 0 to xi = 1; gravity is -g e3.
+Its upper end (xi = 1) is clamped; the bob hangs at the lower end (xi = 0), its centre of mass on
+the spring axis half the cylinder height plus the wire radius below the wire's end, its axis 3
+vertical; both ends are rigid connections that keep the reference relative pose.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .beam import CrossSection, DirectorBeam
+from .bob import eccentricity_for_inertia, mass_properties
+from .bspline import Mesh
+from .joints import BeamNodeFrame, BodyFrame, FixedFrame, PrescribedCoordinates, RigidConnection
+from .params import Parameters
+from .reference import FitReport, fit_reference, helix
+from .rigid_body import RigidBodyCardan
+from .statics import StaticSolver, StaticState
+from .system import System
+
+Z, ALPHA = 2, 3   # bob coordinates: height of the centre of mass, first Cardan angle
+
+
+class Pendulum:
+    """All parts of the model and the assembled system, built from :class:`Parameters`."""
+
+    def __init__(self, params: Parameters | None = None):
+        self.params = p = params or Parameters()
+        sp_, bob_p = p.spring, p.bob
+        self.gvec = np.array([0.0, 0.0, -p.environment.gravity])
+        self.mesh = Mesh(p.discretization.elements, p.discretization.degree)
+        self.Q0, self.fit = fit_reference(self.mesh, helix(sp_.coil_radius, sp_.coils, sp_.height))
+        self.section = CrossSection.circular(sp_.wire_diameter, sp_.youngs_modulus, sp_.shear_modulus, sp_.density)
+        self.beam = DirectorBeam(self.mesh, self.section, self.Q0, gravity=self.gvec)
+        self.mass_properties = mp = mass_properties(bob_p)
+        r_end = self.Q0[0, 0:3]
+        z_com = r_end[2] - bob_p.cylinder_height / 2 - sp_.wire_diameter / 2
+        q_bob = np.array([0.0, 0.0, z_com, 0.0, 0.0, 0.0])
+        self.bob = RigidBodyCardan(mp.mass, mp.Theta, q_bob, gravity=self.gvec)
+        top = BeamNodeFrame(self.beam, -1)
+        self.clamp = RigidConnection(top, FixedFrame(self.Q0[-1, 0:3], self.Q0[-1, 3:12].reshape(3, 3).T),
+                                     self.Q0[-1], np.zeros(0), name="clamp")
+        bottom = BeamNodeFrame(self.beam, 0)
+        self.joint = RigidConnection(bottom, BodyFrame(self.bob, r_end - q_bob[:3]), self.Q0[0], q_bob,
+                                     name="bob joint")
+        self.parts = [self.beam, self.bob, self.clamp, self.joint]
+        self.system = System(self.parts)
+        self.force_scale = (mp.mass + self.beam.mass) * max(p.environment.gravity, 1.0)
+        self.length_scale = sp_.coil_radius
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def bob_state(self, q: np.ndarray, system: System | None = None) -> np.ndarray:
+        return q[self.bob.my_qDOF]
+
+    def solver(self, system: System | None = None, **kw) -> StaticSolver:
+        return StaticSolver(system or self.system, self.force_scale, self.length_scale, **kw)
+
+    def with_prescribed(self, z: float, alpha: float) -> tuple[System, PrescribedCoordinates]:
+        """The system with the bob's height and first Cardan angle held at (z, alpha)."""
+        pres = PrescribedCoordinates(self.bob, [Z, ALPHA], [z, alpha])
+        return System(self.parts + [pres]), pres
+
+    # -- static states -------------------------------------------------------------------------
+    def static_equilibrium(self) -> StaticState:
+        """Load stepping from the unloaded helix to full gravity."""
+        s = self.system
+        solver = self.solver()
+
+        def apply(load):
+            s.load = load
+
+        try:
+            return solver.continuation(s.q0, np.zeros(s.nla), apply)
+        finally:
+            s.load = 1.0
+
+    def prescribed_state(self, eq: StaticState, dz: float, dalpha: float) -> tuple[StaticState, System]:
+        """Equilibrium with the bob moved by dz (up positive) and turned by dalpha from ``eq``.
+
+        The multipliers of the last two constraints are dV/dz and dV/dalpha.
+        """
+        qb = eq.q[self.bob.my_qDOF]
+        system, pres = self.with_prescribed(qb[Z], qb[ALPHA])
+        solver = self.solver(system)
+        target0 = pres.target.copy()
+        delta = np.array([dz, dalpha])
+
+        def apply(s):
+            pres.target = target0 + s * delta
+
+        state = solver.continuation(eq.q, np.r_[eq.la, 0.0, 0.0], apply, first_step=1.0)
+        return state, system
+
+
+def tangent_stiffness(model: Pendulum, eq: StaticState, hz: float = 1e-4, ha: float = 1e-3) -> np.ndarray:
+    """[[d2V/dz2, d2V/dz da], [., d2V/da2]] at ``eq`` by central differences of the holding forces."""
+    cols = []
+    for dz, da, h in ((hz, 0.0, hz), (0.0, ha, ha)):
+        plus, _ = model.prescribed_state(eq, dz, da)
+        minus, _ = model.prescribed_state(eq, -dz, -da)
+        cols.append((plus.la[-2:] - minus.la[-2:]) / (2 * h))
+    return np.column_stack(cols)
+
+
+@dataclass
+class ModelCard:
+    unknowns_q: int
+    unknowns_lambda: int
+    bob_mass_kg: float
+    bob_inertia_kgm2: list
+    eccentricity_mm: float
+    static_stretch_m: float
+    static_twist_rad: float
+    axial_stiffness_N_per_m: float
+    torsional_stiffness_Nm_per_rad: float
+    coupling_N: float
+    vertical_frequency_hz: float
+    torsional_frequency_hz: float
+    tuning_inertia_kgm2: float
+    tuning_eccentricity_mm: float | None
+    seconds: float
+    # further figures for the human-readable card (not part of the JSON contract)
+    fit: FitReport | None = None
+    wire_length_m: float = 0.0
+    wire_mass_kg: float = 0.0
+    equilibrium_residual_N: float = 0.0
+    constraint_residual: float = 0.0
+    load_steps: int = 0
+    newton_iterations: int = 0
+    coupling_asymmetry: float = 0.0
+
+    JSON_KEYS = ("unknowns_q", "unknowns_lambda", "bob_mass_kg", "bob_inertia_kgm2", "eccentricity_mm",
+                 "static_stretch_m", "static_twist_rad", "axial_stiffness_N_per_m",
+                 "torsional_stiffness_Nm_per_rad", "coupling_N", "vertical_frequency_hz",
+                 "torsional_frequency_hz", "tuning_inertia_kgm2", "tuning_eccentricity_mm", "seconds")
+
+    def to_json(self) -> dict:
+        return {k: getattr(self, k) for k in self.JSON_KEYS}
+
+
+def model_card(params: Parameters | None = None) -> tuple[ModelCard, Pendulum, StaticState]:
+    """Everything ``wilberviz info`` reports: sizes, bob, static state, tangent stiffnesses, tuning."""
+    t0 = time.perf_counter()
+    model = Pendulum(params)
+    p = model.params
+    eq = model.static_equilibrium()
+    qb0, qb = model.system.q0[model.bob.my_qDOF], eq.q[model.bob.my_qDOF]
+    Kt = tangent_stiffness(model, eq)
+    k, delta = Kt[0, 0], Kt[1, 1]
+    coupling = 0.5 * (Kt[0, 1] + Kt[1, 0])
+    m = model.mass_properties.mass
+    I_zz = model.mass_properties.Theta[2, 2]
+    I_tune = delta * m / k
+    e_tune = eccentricity_for_inertia(p.bob, I_tune)
+    card = ModelCard(
+        unknowns_q=model.system.nq, unknowns_lambda=model.system.nla,
+        bob_mass_kg=m, bob_inertia_kgm2=model.mass_properties.principal_moments,
+        eccentricity_mm=p.bob.eccentricity * 1e3,
+        static_stretch_m=float(qb0[Z] - qb[Z]), static_twist_rad=float(qb[ALPHA] - qb0[ALPHA]),
+        axial_stiffness_N_per_m=float(k), torsional_stiffness_Nm_per_rad=float(delta), coupling_N=float(coupling),
+        vertical_frequency_hz=math.sqrt(k / m) / (2 * math.pi),
+        torsional_frequency_hz=math.sqrt(delta / I_zz) / (2 * math.pi),
+        tuning_inertia_kgm2=float(I_tune), tuning_eccentricity_mm=None if e_tune is None else e_tune * 1e3,
+        seconds=0.0, fit=model.fit, wire_length_m=p.spring.wire_length, wire_mass_kg=model.beam.mass,
+        equilibrium_residual_N=eq.force_residual, constraint_residual=eq.constraint_residual,
+        load_steps=eq.load_steps, newton_iterations=eq.iterations,
+        coupling_asymmetry=float(abs(Kt[0, 1] - Kt[1, 0]) / max(abs(coupling), 1e-300)),
+    )
+    card.seconds = time.perf_counter() - t0
+    return card, model, eq

@@ -1,0 +1,196 @@
+"""A spatial rigid body parametrized by Cardan angles z-x'-y'' (the paper's bob).
+
+Coordinates q = (x, y, z, alpha, beta, gamma): the centre of mass and the angles of
+``A_IK = R_z(alpha) R_x(beta) R_y(gamma)`` (body to inertial frame, from e_x = e1, e_y = e2,
+e_z = e3). Velocities are u = q'. With the body angular velocity ``omega = H(beta, gamma) theta'``
+the virtual work of the inertia forces is ``-dr.m r'' - H dtheta . (Theta omega' + omega x Theta omega)``,
+so ``M = diag(m I, H^T Theta H)`` and ``h = -H^T (Theta H' theta' + omega x Theta omega)``.
+The angles are singular only at beta = +-pi/2; the first angle alpha is never wrapped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .assembly import dense_pattern
+from .system import Part
+
+
+def _Rx(b):
+    c, s = np.cos(b), np.sin(b)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _Ry(g):
+    c, s = np.cos(g), np.sin(g)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def _Rz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def _elementary(k: int, angle: float, order: int) -> np.ndarray:
+    """order-th derivative of the elementary rotation about axis k (0 = x, 1 = y, 2 = z)."""
+    R = (_Rx, _Ry, _Rz)[k](angle + order * np.pi / 2)
+    if order:
+        P = np.eye(3)
+        P[k, k] = 0.0                     # the axis row/column of a derivative vanishes
+        R = P @ R @ P
+    return R
+
+
+_AXES = (2, 0, 1)  # z, x', y''
+
+
+def cardan_matrix(theta: np.ndarray, orders=(0, 0, 0)) -> np.ndarray:
+    """A_IK(alpha, beta, gamma) or its partial derivative of the given orders per angle."""
+    A = np.eye(3)
+    for k, ang, o in zip(_AXES, theta, orders):
+        A = A @ _elementary(k, ang, o)
+    return A
+
+
+def cardan_derivatives(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A (3, 3), A_theta (3, 3, 3) and A_theta_theta (3, 3, 3, 3)."""
+    A = cardan_matrix(theta)
+    A_t = np.zeros((3, 3, 3))
+    A_tt = np.zeros((3, 3, 3, 3))
+    for i in range(3):
+        o = [0, 0, 0]
+        o[i] = 1
+        A_t[:, :, i] = cardan_matrix(theta, o)
+        for j in range(3):
+            o2 = [0, 0, 0]
+            o2[i] += 1
+            o2[j] += 1
+            A_tt[:, :, i, j] = cardan_matrix(theta, o2)
+    return A, A_t, A_tt
+
+
+def angles_from_matrix(A: np.ndarray, alpha_prev: float | None = None) -> np.ndarray:
+    """Cardan angles z-x'-y'' of a rotation matrix; alpha continued from ``alpha_prev`` (no wrap)."""
+    beta = np.arcsin(np.clip(A[2, 1], -1.0, 1.0))
+    alpha = np.arctan2(-A[0, 1], A[1, 1])
+    gamma = np.arctan2(-A[2, 0], A[2, 2])
+    if alpha_prev is not None:
+        alpha += 2 * np.pi * np.round((alpha_prev - alpha) / (2 * np.pi))
+    return np.array([alpha, beta, gamma])
+
+
+def _H(theta):
+    """omega_body = H theta'; and dH/dbeta, dH/dgamma, and the second derivatives."""
+    _, b, g = theta
+    sb, cb, sg, cg = np.sin(b), np.cos(b), np.sin(g), np.cos(g)
+    H = np.array([[-sg * cb, cg, 0.0], [sb, 0.0, 1.0], [cg * cb, sg, 0.0]])
+    Hb = np.array([[sg * sb, 0, 0], [cb, 0, 0], [-cg * sb, 0, 0]])
+    Hg = np.array([[-cg * cb, -sg, 0], [0, 0, 0], [-sg * cb, cg, 0]])
+    Hbb = np.array([[sg * cb, 0, 0], [-sb, 0, 0], [-cg * cb, 0, 0]])
+    Hbg = np.array([[cg * sb, 0, 0], [0, 0, 0], [sg * sb, 0, 0]])
+    Hgg = np.array([[sg * cb, -cg, 0], [0, 0, 0], [-cg * cb, -sg, 0]])
+    H_t = np.stack([np.zeros((3, 3)), Hb, Hg], axis=-1)                        # (3, 3, 3)
+    H_tt = np.zeros((3, 3, 3, 3))
+    H_tt[:, :, 1, 1], H_tt[:, :, 1, 2], H_tt[:, :, 2, 1], H_tt[:, :, 2, 2] = Hbb, Hbg, Hbg, Hgg
+    return H, H_t, H_tt
+
+
+def _skew(v):
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def spatial_H(theta: np.ndarray) -> np.ndarray:
+    """omega_spatial = A H theta' = H_s theta': columns e_z, R_z e_x, R_z R_x e_y."""
+    a, b, _ = theta
+    sa, ca, sb, cb = np.sin(a), np.cos(a), np.sin(b), np.cos(b)
+    return np.array([[0.0, ca, -sa * cb], [0.0, sa, ca * cb], [1.0, 0.0, sb]])
+
+
+def spatial_H_derivative(theta: np.ndarray) -> np.ndarray:
+    """dH_s/dtheta_k as (3, 3, 3)."""
+    a, b, _ = theta
+    sa, ca, sb, cb = np.sin(a), np.cos(a), np.sin(b), np.cos(b)
+    D = np.zeros((3, 3, 3))
+    D[:, :, 0] = [[0, -sa, -ca * cb], [0, ca, -sa * cb], [0, 0, 0]]
+    D[:, :, 1] = [[0, 0, sa * sb], [0, 0, -ca * sb], [0, 0, cb]]
+    return D
+
+
+class RigidBodyCardan(Part):
+    """The bob: mass ``m`` and inertia ``Theta`` (body frame, about the centre of mass)."""
+
+    name = "bob"
+    nq = 6
+    length_coordinates = np.array([True, True, True, False, False, False])
+
+    def __init__(self, mass: float, Theta: np.ndarray, q0: np.ndarray, u0=None, gravity=(0.0, 0.0, 0.0)):
+        self.mass = float(mass)
+        self.Theta = np.asarray(Theta, dtype=float)
+        self.q0 = np.asarray(q0, dtype=float).copy()
+        self.u0 = np.zeros(6) if u0 is None else np.asarray(u0, dtype=float).copy()
+        self.gravity = np.asarray(gravity, dtype=float)
+        self._pat = dense_pattern(6, 6)
+        self._pat_rot = dense_pattern(3, 3)
+        self._pat_rot = (self._pat_rot[0] + 3, self._pat_rot[1] + 3)
+
+    def A_IK(self, q):
+        return cardan_matrix(q[3:6])
+
+    def angular_velocity(self, q, u):
+        """Body-frame angular velocity omega = H theta'."""
+        return _H(q[3:6])[0] @ u[3:6]
+
+    def M(self, t, q):
+        H = _H(q[3:6])[0]
+        M = np.zeros((6, 6))
+        M[:3, :3] = self.mass * np.eye(3)
+        M[3:, 3:] = H.T @ self.Theta @ H
+        return self._pat[0], self._pat[1], M.ravel()
+
+    def Mu_q(self, t, q, a):
+        H, H_t, _ = _H(q[3:6])
+        at = a[3:6]
+        D = (np.einsum("jik,jl,l->ik", H_t, self.Theta, H @ at)
+             + H.T @ self.Theta @ np.einsum("ilk,l->ik", H_t, at))
+        return self._pat_rot[0], self._pat_rot[1], D.ravel()
+
+    def _gyro(self, q, u):
+        H, H_t, H_tt = _H(q[3:6])
+        ut = u[3:6]
+        om = H @ ut
+        Hdot = np.einsum("ijk,k->ij", H_t, ut)
+        Th = self.Theta
+        v = Th @ (Hdot @ ut) + np.cross(om, Th @ om)
+        return H, H_t, H_tt, ut, om, Hdot, v
+
+    def h(self, t, q, u):
+        H, *_, v = self._gyro(q, u)
+        return np.r_[0.0, 0.0, 0.0, -H.T @ v]
+
+    def h_u(self, t, q, u):
+        H, H_t, _, ut, om, Hdot, _ = self._gyro(q, u)
+        Th = self.Theta
+        dHdu_u = np.einsum("ijk,j->ik", H_t, ut) + Hdot          # d(Hdot u)/du
+        C = _skew(om) @ Th - _skew(Th @ om)                        # d(om x Th om)/d om
+        D = -(H.T @ (Th @ dHdu_u + C @ H))
+        return self._pat_rot[0], self._pat_rot[1], D.ravel()
+
+    def h_q(self, t, q, u):
+        H, H_t, H_tt, ut, om, Hdot, v = self._gyro(q, u)
+        Th = self.Theta
+        C = _skew(om) @ Th - _skew(Th @ om)
+        D = np.zeros((3, 3))
+        for k in range(3):
+            Hk = H_t[:, :, k]
+            d_Hdot_u = np.einsum("ijl,l,j->i", H_tt[:, :, :, k], ut, ut)
+            D[:, k] = -(Hk.T @ v + H.T @ (Th @ d_Hdot_u + C @ (Hk @ ut)))
+        return self._pat_rot[0], self._pat_rot[1], D.ravel()
+
+    def f_load(self, t, q):
+        return np.r_[self.mass * self.gravity, 0.0, 0.0, 0.0]
+
+    def energies(self, t, q, u):
+        om = self.angular_velocity(q, u)
+        return {"E_kin_trans": 0.5 * self.mass * u[:3] @ u[:3],
+                "E_kin_rot": 0.5 * om @ self.Theta @ om,
+                "E_grav": -self.mass * self.gravity @ q[:3]}

@@ -1,0 +1,134 @@
+"""Static equilibrium: Newton on forces and constraints, with continuation in a load parameter.
+
+Equations: ``h(q, 0) + load f_load(q) + W(q) la = 0`` and ``g(q) = 0``; the Jacobian is exact
+(internal-force and load Jacobians, constraint Jacobian, and d(W la)/dq). Force residuals are
+measured in newtons: rows of dimensionless coordinates (directors, angles; their forces are in N m)
+are divided by a reference length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .system import System
+
+
+class ConvergenceError(RuntimeError):
+    """Newton did not converge; the message names the load parameter and the residual."""
+
+
+@dataclass
+class StaticState:
+    q: np.ndarray
+    la: np.ndarray
+    iterations: int = 0
+    force_residual: float = 0.0       # max scaled force residual [N]
+    constraint_residual: float = 0.0  # max |g| (orthonormality: dimensionless; joints: m and -)
+    load_steps: int = 0
+    history: list = field(default_factory=list)
+
+
+def equilibrate(matrix: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column scalings (two passes of max-norm equilibration)."""
+    A = abs(matrix).tocsr()
+    r = 1.0 / np.sqrt(np.maximum(A.max(axis=1).toarray().ravel(), 1e-300))
+    A = sp.diags(r) @ A
+    c = 1.0 / np.sqrt(np.maximum(A.max(axis=0).toarray().ravel(), 1e-300))
+    return r, c
+
+
+def kkt_solve(K: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
+    """Solve a sparse saddle-point system with equilibration and SuperLU."""
+    K = K.tocsc()
+    r, c = equilibrate(K)
+    Ks = (sp.diags(r) @ K @ sp.diags(c)).tocsc()
+    lu = spla.splu(Ks, permc_spec="COLAMD")
+    return c * lu.solve(r * rhs)
+
+
+class StaticSolver:
+    """Newton's method on the static equations of ``system``.
+
+    ``force_scale`` [N] and ``length_scale`` [m] set the units of the convergence test:
+    converged when every force row is below ``rtol * force_scale`` (moment rows divided by
+    ``length_scale``) and every constraint below ``gtol``.
+    """
+
+    def __init__(self, system: System, force_scale: float, length_scale: float,
+                 rtol: float = 1e-9, gtol: float = 1e-12, max_iter: int = 25):
+        self.sys = system
+        self.rtol, self.gtol, self.max_iter = rtol, gtol, max_iter
+        self.force_scale = force_scale
+        self.row_scale = np.where(system.length_coordinates, 1.0, 1.0 / length_scale)
+
+    def residual(self, q, la):
+        s = self.sys
+        u = np.zeros(s.nq)
+        return s.h(0.0, q, u) + s.W_la(0.0, q, la), s.g(0.0, q)
+
+    def jacobian(self, q, la):
+        s = self.sys
+        u = np.zeros(s.nq)
+        Kq = s.h_q(0.0, q, u) + s.W_la_q(0.0, q, la)
+        G = s.g_q(0.0, q)
+        return sp.bmat([[Kq, G.T], [G, None]], format="csc")
+
+    def norms(self, q, la):
+        R, g = self.residual(q, la)
+        return float(np.abs(R * self.row_scale).max()), float(np.abs(g).max()) if len(g) else 0.0
+
+    def newton(self, q, la) -> StaticState:
+        q, la = q.copy(), la.copy()
+        nq = self.sys.nq
+        for it in range(self.max_iter + 1):
+            R, g = self.residual(q, la)
+            fr = float(np.abs(R * self.row_scale).max())
+            gr = float(np.abs(g).max()) if len(g) else 0.0
+            if not (np.isfinite(fr) and np.isfinite(gr)):
+                raise ConvergenceError(f"static Newton produced NaN at load {self.sys.load:.4g}")
+            if fr <= self.rtol * self.force_scale and gr <= self.gtol:
+                return StaticState(q, la, it, fr, gr)
+            if it == self.max_iter:
+                break
+            dx = kkt_solve(self.jacobian(q, la), -np.r_[R, g])
+            q += dx[:nq]
+            la += dx[nq:]
+        raise ConvergenceError(f"static Newton did not converge at load {self.sys.load:.4g}: force residual "
+                               f"{fr:.3g} N, constraint residual {gr:.3g} after {self.max_iter} iterations")
+
+    def continuation(self, q, la, apply: Callable[[float], None], s0: float = 0.0, s1: float = 1.0,
+                     first_step: float = 0.1, min_step: float = 1e-4) -> StaticState:
+        """Follow the equilibrium while ``apply(s)`` moves a parameter from s0 to s1.
+
+        The increment grows after easy steps and is halved after a failed one.
+        """
+        s, ds = s0, first_step * (s1 - s0)
+        steps, total_it = 0, 0
+        history = []
+        state = StaticState(q.copy(), la.copy())
+        while (s1 - s) * np.sign(s1 - s0) > 1e-15:
+            s_new = s + ds
+            if (s1 - s_new) * np.sign(s1 - s0) < 0:
+                s_new = s1
+            apply(s_new)
+            try:
+                trial = self.newton(state.q, state.la)
+            except (ConvergenceError, RuntimeError, np.linalg.LinAlgError):
+                ds *= 0.5
+                if abs(ds) < min_step * abs(s1 - s0):
+                    apply(s)
+                    raise ConvergenceError(f"load stepping stalled at parameter {s:.4g} (increment {ds:.3g})")
+                continue
+            s, state = s_new, trial
+            steps += 1
+            total_it += trial.iterations
+            history.append((s, trial.iterations))
+            if trial.iterations <= 6:
+                ds *= 1.5
+        state.iterations, state.load_steps, state.history = total_it, steps, history
+        return state

@@ -1,0 +1,211 @@
+"""Model parts and the system that assembles them (cardillo-style interface).
+
+Every part exposes the same few functions of (t, q, u), each on its own slice ``q[part.qDOF]``:
+
+- ``M(t, q)``: mass matrix triplets; ``Mu_q(t, q, a)``: d(M(q) a)/dq triplets
+- ``h(t, q, u)``: internal and gyroscopic generalized forces; ``h_q``, ``h_u``: their Jacobians
+- ``f_load(t, q)``: external loads (gravity, applied forces), scaled by the load factor in statics;
+  ``f_load_q``: its Jacobian
+- ``g(t, q)``: bilateral constraints (``nla`` of them); ``g_q``: their Jacobian (nla x len(qDOF));
+  ``W_la(t, q, la)`` = g_q^T la and ``W_la_q(t, q, la)`` = d(g_q^T la)/dq
+- ``energies(t, q, u)``: a dict of named energies [J]
+
+Parts that own coordinates have ``nq > 0`` and initial values ``q0``, ``u0``; interactions (joints,
+loads) have ``nq = 0`` and set ``qDOF`` from the parts they connect in ``assembler_callback``.
+The equations of motion are ``M(q) u' = h(q, u) + f_load(q) + W(q) la``, ``g(q) = 0``.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+import scipy.sparse as sp
+
+from .assembly import Assembler
+
+_EMPTY = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+
+
+class Part:
+    """Base class: every function is zero unless a part overrides it."""
+
+    name = "part"
+    nq = 0
+    nla = 0
+    q0 = np.zeros(0)
+    u0 = np.zeros(0)
+    qDOF = np.zeros(0, dtype=np.int64)      # global coordinates this part reads
+    laDOF = np.zeros(0, dtype=np.int64)     # global multipliers this part owns
+    my_qDOF = np.zeros(0, dtype=np.int64)   # global coordinates this part owns
+    length_coordinates: np.ndarray | None = None  # which own coordinates are lengths (else dimensionless)
+
+    def assembler_callback(self) -> None:
+        if self.nq:
+            self.qDOF = self.my_qDOF
+
+    def M(self, t, q):
+        return _EMPTY
+
+    def Mu_q(self, t, q, a):
+        return _EMPTY
+
+    def h(self, t, q, u):
+        return None
+
+    def h_q(self, t, q, u):
+        return _EMPTY
+
+    def h_u(self, t, q, u):
+        return _EMPTY
+
+    def f_load(self, t, q):
+        return None
+
+    def f_load_q(self, t, q):
+        return _EMPTY
+
+    def g(self, t, q):
+        return np.zeros(self.nla)
+
+    def g_q(self, t, q):
+        return _EMPTY
+
+    def W_la(self, t, q, la):
+        r, c, v = self.g_q(t, q)
+        out = np.zeros(len(self.qDOF))
+        np.add.at(out, c, v * la[r])
+        return out
+
+    def W_la_q(self, t, q, la):
+        return _EMPTY
+
+    def energies(self, t, q, u) -> dict[str, float]:
+        return {}
+
+
+class System:
+    """Assembles parts into one constrained mechanical system (sparse).
+
+    ``load`` scales every ``f_load`` (1 in dynamics; the statics' load parameter).
+    """
+
+    def __init__(self, parts: list[Part]):
+        self.parts = list(parts)
+        nq = 0
+        for p in self.parts:
+            if p.nq:
+                p.my_qDOF = np.arange(nq, nq + p.nq)
+                nq += p.nq
+        nla = 0
+        for p in self.parts:
+            p.laDOF = np.arange(nla, nla + p.nla)
+            nla += p.nla
+        for p in self.parts:
+            p.assembler_callback()
+        self.nq, self.nla = nq, nla
+        self.q0 = np.zeros(nq)
+        self.u0 = np.zeros(nq)
+        lengths = np.ones(nq, dtype=bool)
+        for p in self.parts:
+            if p.nq:
+                self.q0[p.my_qDOF] = p.q0
+                self.u0[p.my_qDOF] = p.u0
+                if p.length_coordinates is not None:
+                    lengths[p.my_qDOF] = p.length_coordinates
+        self.length_coordinates = lengths
+        self.load = 1.0
+        self._asm = defaultdict(lambda: None)
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _matrix(self, kind: str, shape, blocks) -> sp.csr_matrix:
+        asm = self._asm[kind]
+        if asm is None:
+            asm = self._asm[kind] = Assembler(shape)
+        return asm(blocks)
+
+    def _qq(self, kind: str, fn, *args, scale=None) -> sp.csr_matrix:
+        blocks = []
+        for p in self.parts:
+            r, c, v = fn(p)(*args(p))
+            if len(r):
+                blocks.append((r, c, v if scale is None else scale * v, p.qDOF, p.qDOF))
+        return self._matrix(kind, (self.nq, self.nq), blocks)
+
+    def _vector(self, fn, q, extra=None) -> np.ndarray:
+        out = np.zeros(self.nq)
+        for p in self.parts:
+            v = fn(p, q[p.qDOF]) if extra is None else fn(p, q[p.qDOF], extra[p.qDOF])
+            if v is not None:
+                out[p.qDOF] += v
+        return out
+
+    # -- the interface the solvers see ----------------------------------------------------------
+    def M(self, t, q) -> sp.csr_matrix:
+        return self._qq("M", lambda p: p.M, lambda p: (t, q[p.qDOF]))
+
+    def Mu_q(self, t, q, a) -> sp.csr_matrix:
+        return self._qq("Mu_q", lambda p: p.Mu_q, lambda p: (t, q[p.qDOF], a[p.qDOF]))
+
+    def h(self, t, q, u) -> np.ndarray:
+        """All generalized forces: internal, gyroscopic and ``load`` times the external loads."""
+        out = self._vector(lambda p, qp, up: p.h(t, qp, up), q, u)
+        if self.load != 0.0:
+            out += self.load * self._vector(lambda p, qp: p.f_load(t, qp), q)
+        return out
+
+    def h_q(self, t, q, u) -> sp.csr_matrix:
+        blocks = []
+        for p in self.parts:
+            qp, up = q[p.qDOF], u[p.qDOF]
+            r, c, v = p.h_q(t, qp, up)
+            if len(r):
+                blocks.append((r, c, v, p.qDOF, p.qDOF))
+            r, c, v = p.f_load_q(t, qp)
+            if len(r) and self.load != 0.0:
+                blocks.append((r, c, self.load * v, p.qDOF, p.qDOF))
+        return self._matrix("h_q", (self.nq, self.nq), blocks)
+
+    def h_u(self, t, q, u) -> sp.csr_matrix:
+        return self._qq("h_u", lambda p: p.h_u, lambda p: (t, q[p.qDOF], u[p.qDOF]))
+
+    def g(self, t, q) -> np.ndarray:
+        out = np.zeros(self.nla)
+        for p in self.parts:
+            if p.nla:
+                out[p.laDOF] = p.g(t, q[p.qDOF])
+        return out
+
+    def g_q(self, t, q) -> sp.csr_matrix:
+        blocks = []
+        for p in self.parts:
+            if p.nla:
+                r, c, v = p.g_q(t, q[p.qDOF])
+                blocks.append((r, c, v, p.laDOF, p.qDOF))
+        return self._matrix("g_q", (self.nla, self.nq), blocks)
+
+    def W_la(self, t, q, la) -> np.ndarray:
+        out = np.zeros(self.nq)
+        for p in self.parts:
+            if p.nla:
+                out[p.qDOF] += p.W_la(t, q[p.qDOF], la[p.laDOF])
+        return out
+
+    def W_la_q(self, t, q, la) -> sp.csr_matrix:
+        blocks = []
+        for p in self.parts:
+            if p.nla:
+                r, c, v = p.W_la_q(t, q[p.qDOF], la[p.laDOF])
+                if len(r):
+                    blocks.append((r, c, v, p.qDOF, p.qDOF))
+        return self._matrix("W_la_q", (self.nq, self.nq), blocks)
+
+    def energies(self, t, q, u) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for p in self.parts:
+            for k, v in p.energies(t, q[p.qDOF], u[p.qDOF]).items():
+                out[k] = out.get(k, 0.0) + v
+        return out
+
+    def part_state(self, part: Part, q: np.ndarray) -> np.ndarray:
+        return q[part.my_qDOF]
