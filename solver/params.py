@@ -115,7 +115,7 @@ class Discretization:
 
     elements: int = 128
     degree: int = 3
-    min_elements_per_coil: float = 3.0
+    min_elements_per_coil: float = 4.0
 
     def validate(self, coils: float) -> None:
         if not isinstance(self.degree, int) or isinstance(self.degree, bool) or not 2 <= self.degree <= 5:

@@ -33,22 +33,10 @@ class StaticState:
     history: list = field(default_factory=list)
 
 
-def equilibrate(matrix: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column scalings (two passes of max-norm equilibration)."""
-    A = abs(matrix).tocsr()
-    r = 1.0 / np.sqrt(np.maximum(A.max(axis=1).toarray().ravel(), 1e-300))
-    A = sp.diags(r) @ A
-    c = 1.0 / np.sqrt(np.maximum(A.max(axis=0).toarray().ravel(), 1e-300))
-    return r, c
-
-
 def kkt_solve(K: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
-    """Solve a sparse saddle-point system with equilibration and SuperLU."""
-    K = K.tocsc()
-    r, c = equilibrate(K)
-    Ks = (sp.diags(r) @ K @ sp.diags(c)).tocsc()
-    lu = spla.splu(Ks, permc_spec="COLAMD")
-    return c * lu.solve(r * rhs)
+    """Solve a sparse saddle-point system with SuperLU (threshold partial pivoting copes with the
+    zero block; equilibrating rows and columns first was measured to change nothing here)."""
+    return spla.splu(K.tocsc(), permc_spec="COLAMD").solve(rhs)
 
 
 class StaticSolver:
@@ -111,19 +99,26 @@ class StaticSolver:
         steps, total_it = 0, 0
         history = []
         state = StaticState(q.copy(), la.copy())
+        prev = None                                  # (s, q, la) of the state before ``state``
         while (s1 - s) * np.sign(s1 - s0) > 1e-15:
             s_new = s + ds
             if (s1 - s_new) * np.sign(s1 - s0) < 0:
                 s_new = s1
             apply(s_new)
+            q_pred, la_pred = state.q, state.la
+            if prev is not None:                     # secant predictor along the equilibrium path
+                f = (s_new - s) / (s - prev[0])
+                q_pred = state.q + f * (state.q - prev[1])
+                la_pred = state.la + f * (state.la - prev[2])
             try:
-                trial = self.newton(state.q, state.la)
+                trial = self.newton(q_pred, la_pred)
             except (ConvergenceError, RuntimeError, np.linalg.LinAlgError):
                 ds *= 0.5
                 if abs(ds) < min_step * abs(s1 - s0):
                     apply(s)
                     raise ConvergenceError(f"load stepping stalled at parameter {s:.4g} (increment {ds:.3g})")
                 continue
+            prev = (s, state.q, state.la)
             s, state = s_new, trial
             steps += 1
             total_it += trial.iterations

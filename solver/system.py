@@ -207,5 +207,4 @@ class System:
                 out[k] = out.get(k, 0.0) + v
         return out
 
-    def part_state(self, part: Part, q: np.ndarray) -> np.ndarray:
-        return q[part.my_qDOF]
+
