@@ -52,7 +52,9 @@ class StaticSolver:
         self.sys = system
         self.rtol, self.gtol, self.max_iter = rtol, gtol, max_iter
         self.force_scale = force_scale
+        self.length_scale = length_scale
         self.row_scale = np.where(system.length_coordinates, 1.0, 1.0 / length_scale)
+        self.coord_scale = np.where(system.length_coordinates, 1.0, length_scale)   # increments in m
 
     def residual(self, q, la):
         s = self.sys
@@ -71,19 +73,25 @@ class StaticSolver:
         return float(np.abs(R * self.row_scale).max()), float(np.abs(g).max()) if len(g) else 0.0
 
     def newton(self, q, la) -> StaticState:
+        """Newton's method from (q, la). Converged when the residuals meet the tolerances, or, for
+        very stiff parts whose rounding floor lies above them, when the increment has fallen below
+        1e-12 of the length scale with the force residual under sqrt(rtol) of the force scale."""
         q, la = q.copy(), la.copy()
         nq = self.sys.nq
+        step = np.inf
         for it in range(self.max_iter + 1):
             R, g = self.residual(q, la)
             fr = float(np.abs(R * self.row_scale).max())
             gr = float(np.abs(g).max()) if len(g) else 0.0
             if not (np.isfinite(fr) and np.isfinite(gr)):
                 raise ConvergenceError(f"static Newton produced NaN at load {self.sys.load:.4g}")
-            if fr <= self.rtol * self.force_scale and gr <= self.gtol:
+            if gr <= self.gtol and (fr <= self.rtol * self.force_scale or
+                                    (step <= 1e-12 * self.length_scale and fr <= np.sqrt(self.rtol) * self.force_scale)):
                 return StaticState(q, la, it, fr, gr)
             if it == self.max_iter:
                 break
             dx = kkt_solve(self.jacobian(q, la), -np.r_[R, g])
+            step = float(np.abs(dx[:nq] * self.coord_scale).max())
             q += dx[:nq]
             la += dx[nq:]
         raise ConvergenceError(f"static Newton did not converge at load {self.sys.load:.4g}: force residual "

@@ -1,0 +1,141 @@
+"""Every analytic Jacobian against central finite differences, on a perturbed state.
+
+Central differences with step 1e-6 have truncation error ~1e-12 |f'''| and rounding ~1e-10 |f|;
+the tolerance 1e-6 relative to the largest Jacobian entry leaves room for both.
+"""
+
+import numpy as np
+import pytest
+
+from solver.beam import CrossSection, DirectorBeam
+from solver.bspline import Mesh
+from solver.joints import BeamNodeFrame, BodyFrame, FixedFrame, RigidConnection
+from solver.loads import BodyLoad, NodeLoad
+from solver.reference import fit_reference, helix
+from solver.rigid_body import RigidBodyCardan, cardan_matrix
+from solver.system import System
+
+RNG = np.random.default_rng(42)
+
+
+def dense(triplets, shape):
+    r, c, v = triplets
+    out = np.zeros(shape)
+    np.add.at(out, (r, c), v)
+    return out
+
+
+def fd(f, x, eps=1e-6):
+    cols = []
+    for i in range(len(x)):
+        dx = np.zeros_like(x)
+        dx[i] = eps
+        cols.append((f(x + dx) - f(x - dx)) / (2 * eps))
+    return np.column_stack(cols)
+
+
+def assert_jacobian(analytic, numeric, rtol=1e-6):
+    scale = max(np.abs(numeric).max(), 1e-12)
+    assert np.abs(analytic - numeric).max() <= rtol * scale
+
+
+@pytest.fixture(scope="module")
+def small_model():
+    """A 2-coil helix of 16 elements welded to a bob and clamped: every part, small enough for full FD."""
+    mesh = Mesh(16, 3)
+    Q0, _ = fit_reference(mesh, helix(0.016, 2.0, 0.002))
+    g = np.array([0, 0, -9.81])
+    beam = DirectorBeam(mesh, CrossSection.circular(1e-3, 206e9, 81.5e9, 7850.0), Q0, gravity=g)
+    Theta = np.diag([1.4e-4, 1.5e-4, 1.2e-4])
+    bob = RigidBodyCardan(0.47, Theta, [0, 0, -0.0255, 0, 0, 0], gravity=g)
+    clamp = RigidConnection(BeamNodeFrame(beam, -1), FixedFrame(Q0[-1, :3], Q0[-1, 3:].reshape(3, 3).T), Q0[-1],
+                            np.zeros(0))
+    joint = RigidConnection(BeamNodeFrame(beam, 0), BodyFrame(bob, Q0[0, :3] - bob.q0[:3]), Q0[0], bob.q0)
+    load = BodyLoad(bob, force=[0.1, 0.2, -0.3], moment=[1e-3, -2e-3, 3e-3])
+    tip = NodeLoad(beam, 3, force=[0.1, 0, 0], moment=[0.01, 0.02, -0.03])
+    sys_ = System([beam, bob, clamp, joint, load, tip])
+    q = sys_.q0 + 1e-3 * RNG.standard_normal(sys_.nq)
+    q[bob.my_qDOF[3:]] += [0.7, 0.3, -0.2]            # large angles for the bob
+    u = RNG.standard_normal(sys_.nq)
+    la = RNG.standard_normal(sys_.nla)
+    return dict(sys=sys_, beam=beam, bob=bob, clamp=clamp, joint=joint, load=load, tip=tip, q=q, u=u, la=la)
+
+
+def test_beam_internal_force_jacobian(small_model):
+    m = small_model
+    beam, q = m["beam"], m["q"][m["beam"].my_qDOF]
+    K = dense(beam.h_q(0, q, None), (beam.nq, beam.nq))
+    assert_jacobian(K, fd(lambda x: beam.h(0, x, None), q))
+    assert np.abs(K - K.T).max() < 1e-9 * np.abs(K).max()   # a Hessian of the strain energy: symmetric
+
+
+def test_beam_internal_forces_are_the_energy_gradient(small_model):
+    m = small_model
+    beam, q = m["beam"], m["q"][m["beam"].my_qDOF]
+    grad = fd(lambda x: np.array([beam.strain_energy(x)]), q)[0]
+    assert_jacobian(-beam.h(0, q, None), grad)
+
+
+def test_orthonormality_constraint_jacobians(small_model):
+    m = small_model
+    beam = m["beam"]
+    q, la = m["q"][beam.my_qDOF], m["la"][beam.laDOF]
+    G = dense(beam.g_q(0, q), (beam.nla, beam.nq))
+    assert_jacobian(G, fd(lambda x: beam.g(0, x), q))
+    assert np.abs(beam.W_la(0, q, la) - G.T @ la).max() < 1e-13
+    Wq = dense(beam.W_la_q(0, q, la), (beam.nq, beam.nq))
+    assert_jacobian(Wq, fd(lambda x: beam.W_la(0, x, la), q))
+
+
+@pytest.mark.parametrize("name", ["clamp", "joint"])
+def test_rigid_connection_jacobians(small_model, name):
+    m = small_model
+    part = m[name]
+    q, la = m["q"][part.qDOF], m["la"][part.laDOF]
+    n = len(q)
+    G = dense(part.g_q(0, q), (6, n))
+    assert_jacobian(G, fd(lambda x: part.g(0, x), q))
+    Wq = dense(part.W_la_q(0, q, la), (n, n))
+    assert_jacobian(Wq, fd(lambda x: dense(part.g_q(0, x), (6, n)).T @ la, q))
+
+
+def test_rigid_body_jacobians(small_model):
+    m = small_model
+    bob = m["bob"]
+    q, u = m["q"][bob.my_qDOF], m["u"][bob.my_qDOF]
+    a = RNG.standard_normal(6)
+    assert_jacobian(dense(bob.h_q(0, q, u), (6, 6)), fd(lambda x: bob.h(0, x, u), q))
+    assert_jacobian(dense(bob.h_u(0, q, u), (6, 6)), fd(lambda v: bob.h(0, q, v), u))
+    assert_jacobian(dense(bob.Mu_q(0, q, a), (6, 6)), fd(lambda x: dense(bob.M(0, x), (6, 6)) @ a, q))
+
+
+def test_load_jacobians(small_model):
+    m = small_model
+    for name in ("load", "tip"):
+        part = m[name]
+        q = m["q"][part.qDOF]
+        n = len(q)
+        assert_jacobian(dense(part.f_load_q(0, q), (n, n)), fd(lambda x: part.f_load(0, x), q))
+
+
+def test_system_jacobians_assemble_the_parts(small_model):
+    m = small_model
+    s, q, u, la = m["sys"], m["q"], m["u"], m["la"]
+    cols = RNG.choice(s.nq, 25, replace=False)
+    for f, J in ((lambda x: s.h(0, x, u), s.h_q(0, q, u)), (lambda x: s.g(0, x), s.g_q(0, q)),
+                 (lambda x: s.W_la(0, x, la), s.W_la_q(0, q, la))):
+        J = J.toarray()
+        num = np.column_stack([(f(q + 1e-6 * e) - f(q - 1e-6 * e)) / 2e-6 for e in np.eye(s.nq)[cols]])
+        assert_jacobian(J[:, cols], num)
+
+
+def test_cardan_angular_velocity_matches_the_rotation_matrix():
+    """omega_body = H(theta) theta' against vee(A^T dA/dt) from differences of the matrix itself."""
+    bob = RigidBodyCardan(1.0, np.eye(3), np.zeros(6))
+    th, thd = np.array([0.9, -0.4, 0.3]), np.array([0.5, -1.2, 0.7])
+    h = 1e-6
+    Adot = (cardan_matrix(th + h * thd) - cardan_matrix(th - h * thd)) / (2 * h)
+    W = cardan_matrix(th).T @ Adot
+    omega = np.array([W[2, 1], W[0, 2], W[1, 0]])
+    q, u = np.r_[0, 0, 0, th], np.r_[0, 0, 0, thd]
+    assert np.abs(bob.angular_velocity(q, u) - omega).max() < 1e-8

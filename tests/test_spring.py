@@ -1,0 +1,72 @@
+"""The spring against theory: open-coil linear stiffnesses, Love's uniform helix under the weight."""
+
+import numpy as np
+import pytest
+
+from solver.loads import BodyLoad
+from solver.params import Parameters
+from solver.pendulum import ALPHA, Z, Pendulum
+from solver.system import System
+from solver.theory import LoveHelix, open_coiled
+
+
+@pytest.fixture(scope="module")
+def weightless():
+    return Pendulum(Parameters().with_values(environment={"gravity": 0.0}))
+
+
+def _static_response(model, force=(0, 0, 0), moment=(0, 0, 0)):
+    load = BodyLoad(model.bob, force=force, moment=moment)
+    system = System(model.parts + [load])
+    state = model.solver(system).newton(system.q0, np.zeros(system.nla))
+    assert state.constraint_residual < 1e-10
+    return state.q[model.bob.my_qDOF] - system.q0[model.bob.my_qDOF]
+
+
+def test_axial_stiffness_under_one_percent_of_the_weight(weightless):
+    F = 0.01 * weightless.mass_properties.mass * 9.81
+    dq = _static_response(weightless, force=(0, 0, -F))
+    k_fe = F / -dq[Z]
+    k_theory, _, _ = open_coiled(weightless.params.spring)
+    assert abs(k_fe / k_theory - 1) < 0.03          # measured: -0.5 %
+
+
+def test_torsional_stiffness_under_a_small_axial_couple(weightless):
+    M = 1e-5                                         # N m: turns the bob by ~2 mrad
+    dq = _static_response(weightless, moment=(0, 0, M))
+    delta_fe = M / dq[ALPHA]
+    _, delta_theory, _ = open_coiled(weightless.params.spring)
+    assert abs(delta_fe / delta_theory - 1) < 0.03   # measured: -0.01 %
+
+
+def test_loaded_equilibrium_and_tangent_stiffness_match_love(paper_card):
+    card, model, eq = paper_card
+    s = model.params.spring
+    P = (card.bob_mass_kg + s.mass / 2) * 9.81       # mean tension along the wire
+    love = LoveHelix(s).equilibrium(P)
+    assert abs(card.static_stretch_m / love.stretch - 1) < 0.05
+    assert abs(card.static_twist_rad / love.twist - 1) < 0.05
+    assert abs(card.axial_stiffness_N_per_m / love.stiffness[0, 0] - 1) < 0.05
+    assert abs(card.torsional_stiffness_Nm_per_rad / love.stiffness[1, 1] - 1) < 0.05
+    assert abs(card.coupling_N / love.stiffness[0, 1] - 1) < 0.05
+    # the pre-stressed coupling is some 40 times the unloaded one: the test is not the linear theory
+    assert abs(card.coupling_N) > 10 * abs(open_coiled(s)[2])
+    # a potential's Hessian: the two mixed differences agree
+    assert card.coupling_asymmetry < 1e-4
+
+
+def test_converged_states_satisfy_the_constraints(paper_card):
+    card, model, eq = paper_card
+    # max-norm of g: weak orthonormality integrals (dimensionless) and joint gaps (m, dimensionless)
+    assert eq.constraint_residual < 1e-10
+    g = model.system.g(0, eq.q)
+    assert np.abs(g).max() < 1e-10
+    # the loaded state is an equilibrium: force residual in newtons, relative to the weight
+    assert eq.force_residual < 1e-8 * card.bob_mass_kg * 9.81
+
+
+def test_love_theory_reduces_to_the_open_coil_formulas():
+    s = Parameters().spring
+    k, delta, K = open_coiled(s)
+    H = LoveHelix(s).equilibrium(0.0).stiffness
+    assert np.allclose([H[0, 0], H[1, 1], H[0, 1]], [k, delta, K], rtol=1e-9)
