@@ -2,10 +2,11 @@
 
 Layout: control point a owns 12 consecutive coordinates ``[r, d1, d2, d3]``; ``eldof[e]`` lists
 the 12(p+1) coordinates of element e. ``N``, ``dN`` are (elements, gauss, p+1) tables, ``w`` the
-xi-weights, ``J`` = |r0'| at the Gauss points. Strains (paper, after eq. (2)):
+xi-weights, ``J`` = |r0'| at the Gauss points; ``kG[e, g]``, ``kK[e, g]`` the stiffnesses at each point
+(zero where a point of a combined rule serves only the other strains). Strains (paper, after eq. (2)):
 ``Gamma_i = r'.d_i / J`` and ``K_i = 1/2 eps_ijk d_k.d_j' / J = (d_k.d_j' - d_j.d_k') / (2 J)``
 for cyclic (i, j, k). The material law is quadratic (notes, item 5) with stiffnesses
-``kG = (EA, GA, GA)`` and ``kK = (G I_p, E I_2, E I_3)``.
+``(EA, GA, GA)`` for Gamma and ``(G I_p, E I_2, E I_3)`` for K.
 """
 
 from __future__ import annotations
@@ -107,11 +108,11 @@ def internal_forces(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, nq):
             pg = np.zeros((7, 3))
             for s in range(6):
                 if s < 3:
-                    c = kG[s] * (G[s] - Gam0[e, g, s])
-                    E += 0.5 * w[e, g] * Jg * kG[s] * (G[s] - Gam0[e, g, s]) ** 2
+                    c = kG[e, g, s] * (G[s] - Gam0[e, g, s])
+                    E += 0.5 * w[e, g] * Jg * kG[e, g, s] * (G[s] - Gam0[e, g, s]) ** 2
                 else:
-                    c = kK[s - 3] * (K[s - 3] - Kap0[e, g, s - 3])
-                    E += 0.5 * w[e, g] * Jg * kK[s - 3] * (K[s - 3] - Kap0[e, g, s - 3]) ** 2
+                    c = kK[e, g, s - 3] * (K[s - 3] - Kap0[e, g, s - 3])
+                    E += 0.5 * w[e, g] * Jg * kK[e, g, s - 3] * (K[s - 3] - Kap0[e, g, s - 3]) ** 2
                 for v in range(7):
                     for x in range(3):
                         pg[v, x] += c * Jg * dS[s, v, x]
@@ -154,7 +155,7 @@ def stiffness(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK):
                             Gs[s, o + 3 + 3 * i + x] = Ng[a] * dS[s, 1 + i, x] + dNg[a] * dS[s, 4 + i, x]
             # first-order part: sum_s C_s J G_s G_s^T
             for s in range(6):
-                cs = wg * Jg * (kG[s] if s < 3 else kK[s - 3])
+                cs = wg * Jg * (kG[e, g, s] if s < 3 else kK[e, g, s - 3])
                 for m in range(nd):
                     gm = cs * Gs[s, m]
                     if gm != 0.0:
@@ -162,8 +163,8 @@ def stiffness(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK):
                             Ke[e, m, n] += gm * Gs[s, n]
             # second-order part: C_s (s - s0) J d^2 s
             for i in range(3):
-                cg = wg * kG[i] * (G[i] - Gam0[e, g, i])            # J * (1/J)
-                ck = 0.5 * wg * kK[i] * (K[i] - Kap0[e, g, i])      # J * (1/(2J))
+                cg = wg * kG[e, g, i] * (G[i] - Gam0[e, g, i])            # J * (1/J)
+                ck = 0.5 * wg * kK[e, g, i] * (K[i] - Kap0[e, g, i])      # J * (1/(2J))
                 j, k = _CYC[i, 1], _CYC[i, 2]
                 for a in range(nn):
                     for b in range(nn):

@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from . import _beam_kernels as kern
 from .assembly import element_pattern
@@ -87,15 +88,17 @@ class DirectorBeam(Part):
         self.ella = (6 * mesh.elnodes[:, :, None] + np.arange(6)[None, None, :]).reshape(mesh.elements, 6 * nn)
         self._N, self._dN, self._w = mesh.N, mesh.dN, mesh.w
         self.J = self._metric(mesh.quadrature)
+        self._cache_internal = None
         # strain-energy quadratures: bending and torsion (K_i) with the full Gauss rule; axial and
         # shear strains (Gamma_i) with the reduced rule unless told otherwise (module docstring)
         kG, kK, zero = section.kGamma, section.kKappa, np.zeros(3)
         if axial_shear_rule == "reduced":
-            self._rules = [self._rule(mesh.quadrature, zero, kK), self._rule(mesh.reduced_rule(), kG, zero)]
+            rules = [(mesh.quadrature, zero, kK), (mesh.reduced_rule(), kG, zero)]
         elif axial_shear_rule == "full":
-            self._rules = [self._rule(mesh.quadrature, kG, kK)]
+            rules = [(mesh.quadrature, kG, kK)]
         else:
             raise ValueError(f"axial_shear_rule = {axial_shear_rule!r}: must be 'reduced' or 'full'")
+        self._energy_rule = self._combined_rule(rules)
         self.Gamma0, self.K0 = self.strains(self.q0)
         self._pat_qq = element_pattern(self.eldof)
         self._pat_g = element_pattern(self.ella, self.eldof)
@@ -106,11 +109,20 @@ class DirectorBeam(Part):
         r0p = np.einsum("ega,eak->egk", rule.dN, self.q0.reshape(-1, 12)[self.mesh.elnodes][:, :, 0:3])
         return np.linalg.norm(r0p, axis=-1)
 
-    def _rule(self, rule: Quadrature, kG: np.ndarray, kK: np.ndarray) -> tuple:
-        """(N, dN, w, J, Gamma0, K0, kG, kK): one quadrature of the strain energy, reference strains included."""
-        J = self._metric(rule)
-        G0, K0 = kern.strains(self.q0, self.eldof, rule.N, rule.dN, J)
-        return (rule.N, rule.dN, rule.w, J, G0, K0, np.ascontiguousarray(kG), np.ascontiguousarray(kK))
+    def _combined_rule(self, rules) -> tuple:
+        """One table (N, dN, w, J, Gamma0, K0, kG, kK) of the strain energy from several rules, side by
+        side along the point axis, each point carrying the stiffnesses it integrates."""
+        N = np.concatenate([r.N for r, _, _ in rules], axis=1)
+        dN = np.concatenate([r.dN for r, _, _ in rules], axis=1)
+        w = np.concatenate([r.w for r, _, _ in rules], axis=1)
+        shape = w.shape + (3,)
+        kG = np.concatenate([np.broadcast_to(g, r.w.shape + (3,)) for r, g, _ in rules], axis=1)
+        kK = np.concatenate([np.broadcast_to(k, r.w.shape + (3,)) for r, _, k in rules], axis=1)
+        r0p = np.einsum("ega,eak->egk", dN, self.q0.reshape(-1, 12)[self.mesh.elnodes][:, :, 0:3])
+        J = np.linalg.norm(r0p, axis=-1)
+        G0, K0 = kern.strains(self.q0, self.eldof, N, dN, J)
+        assert kG.shape == shape
+        return tuple(np.ascontiguousarray(a) for a in (N, dN, w, J, G0, K0, kG, kK))
 
     # -- constant parts ------------------------------------------------------------------------
     def _build_mass(self, gvec: np.ndarray) -> None:
@@ -124,6 +136,9 @@ class DirectorBeam(Part):
                 idx = 12 * np.arange(nn) + 3 * field + x
                 Me[:, idx[:, None], idx[None, :]] += rho * NN
         self._M_vals = Me.ravel()
+        self._M_csr = sp.csr_matrix((self._M_vals, self._pat_qq), shape=(self.nq, self.nq))
+        self._M_csr.sum_duplicates()
+        self._M_csr.eliminate_zeros()
         self.mass_matrix_elements = Me
         fe = np.einsum("eg,ega->ea", wJ, self._N) * s.rhoA          # (ne, nn)
         self._f_grav = np.zeros(self.nq)
@@ -152,23 +167,23 @@ class DirectorBeam(Part):
     def M(self, t, q):
         return self._pat_qq[0], self._pat_qq[1], self._M_vals
 
+    def Mu(self, t, q, a):
+        return self._M_csr @ a
+
     def h(self, t, q, u):
         return self._internal(q)[0]
 
     def _internal(self, q):
-        q = np.ascontiguousarray(q)
-        f, E = np.zeros(self.nq), 0.0
-        for rule in self._rules:
-            fr, Er = kern.internal_forces(q, self.eldof, *rule, self.nq)
-            f += fr
-            E += Er
-        return f, E
+        """(f_int, E), kept for the last q: the energy read-out after a step costs nothing."""
+        cache = self._cache_internal
+        if cache is not None and np.array_equal(cache[0], q):
+            return cache[1]
+        out = kern.internal_forces(np.ascontiguousarray(q), self.eldof, *self._energy_rule, self.nq)
+        self._cache_internal = (q.copy(), out)
+        return out
 
     def h_q(self, t, q, u):
-        q = np.ascontiguousarray(q)
-        Ke = kern.stiffness(q, self.eldof, *self._rules[0])
-        for rule in self._rules[1:]:
-            Ke += kern.stiffness(q, self.eldof, *rule)
+        Ke = kern.stiffness(np.ascontiguousarray(q), self.eldof, *self._energy_rule)
         return self._pat_qq[0], self._pat_qq[1], -Ke.ravel()
 
     def f_load(self, t, q):
@@ -193,9 +208,7 @@ class DirectorBeam(Part):
         return self._internal(q)[1]
 
     def energies(self, t, q, u):
-        Me = self.mass_matrix_elements
-        ue = u[self.eldof]
-        E_kin = 0.5 * np.einsum("em,emn,en->", ue, Me, ue)
+        E_kin = 0.5 * u @ (self._M_csr @ u)
         return {"E_kin_spring": E_kin, "E_strain": self.strain_energy(q), "E_grav": -self._f_grav @ q}
 
     # -- node frames for joints ----------------------------------------------------------------

@@ -115,8 +115,14 @@ class RigidConnection(Part):
         self.qDOF = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
 
     def _eval(self, q):
+        """Both frames at q; the last evaluation is kept (g and W_la are asked at the same q)."""
+        cache = getattr(self, "_cache", None)
+        if cache is not None and np.array_equal(cache[0], q):
+            return cache[1]
         n1 = self._n1
-        return self.f1.evaluate(q[:n1]), self.f2.evaluate(q[n1:])
+        out = (self.f1.evaluate(q[:n1]), self.f2.evaluate(q[n1:]))
+        self._cache = (q.copy(), out)
+        return out
 
     def g(self, t, q):
         (r1, _, _, A1, _, _), (r2, _, _, A2, _, _) = self._eval(q)
@@ -128,13 +134,12 @@ class RigidConnection(Part):
         n1 = self._n1
         G[:3, :n1] = r1q
         G[:3, n1:] = -r2q
-        WA2T = self.W @ A2.T
-        X_q1 = np.einsum("ij,jkm->ikm", WA2T, A1q)
+        X_q1 = np.einsum("ij,jkm->ikm", self.W @ A2.T, A1q)
         X_q2 = np.einsum("ij,ljm,lk->ikm", self.W, A2q, A1)
-        for m in range(n1):
-            G[3:, m] = _skew_rows(X_q1[:, :, m])
-        for m in range(len(q) - n1):
-            G[3:, n1 + m] = _skew_rows(X_q2[:, :, m])
+        for X, cols in ((X_q1, slice(0, n1)), (X_q2, slice(n1, None))):
+            G[3, cols] = X[2, 1] - X[1, 2]
+            G[4, cols] = X[0, 2] - X[2, 0]
+            G[5, cols] = X[1, 0] - X[0, 1]
         return G
 
     def g_q(self, t, q):

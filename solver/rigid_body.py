@@ -10,63 +10,57 @@ The angles are singular only at beta = +-pi/2; the first angle alpha is never wr
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from .assembly import dense_pattern
 from .system import Part
 
 
-def _Rx(b):
-    c, s = np.cos(b), np.sin(b)
-    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _Ry(g):
-    c, s = np.cos(g), np.sin(g)
-    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
-
-
-def _Rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def _elementary(k: int, angle: float, order: int) -> np.ndarray:
-    """order-th derivative of the elementary rotation about axis k (0 = x, 1 = y, 2 = z)."""
-    R = (_Rx, _Ry, _Rz)[k](angle + order * np.pi / 2)
-    if order:
-        P = np.eye(3)
-        P[k, k] = 0.0                     # the axis row/column of a derivative vanishes
-        R = P @ R @ P
+@nb.njit(cache=True)
+def _elementary(axis, angle):
+    """The rotation about ``axis`` (0 = x, 1 = y, 2 = z) and its first two angle derivatives, (3, 3, 3)."""
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.zeros((3, 3, 3))
+    i, j = (axis + 1) % 3, (axis + 2) % 3
+    R[0, axis, axis] = 1.0
+    # order 0, 1, 2: [[c, -s], [s, c]], [[-s, -c], [c, -s]], [[-c, s], [-s, -c]] on the (i, j) plane
+    vals = ((c, -s, s, c), (-s, -c, c, -s), (-c, s, -s, -c))
+    for o in range(3):
+        R[o, i, i], R[o, i, j], R[o, j, i], R[o, j, j] = vals[o]
     return R
 
 
-_AXES = (2, 0, 1)  # z, x', y''
+@nb.njit(cache=True)
+def _cardan(alpha, beta, gamma):
+    Z = _elementary(2, alpha)
+    X = _elementary(0, beta)
+    Y = _elementary(1, gamma)
+    A = Z[0] @ X[0] @ Y[0]
+    A_t = np.zeros((3, 3, 3))
+    A_tt = np.zeros((3, 3, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            o = np.zeros(3, dtype=np.int64)
+            o[i] += 1
+            o[j] += 1
+            D = Z[o[0]] @ X[o[1]] @ Y[o[2]]
+            A_tt[:, :, i, j] = D
+            A_tt[:, :, j, i] = D
+        o = np.zeros(3, dtype=np.int64)
+        o[i] = 1
+        A_t[:, :, i] = Z[o[0]] @ X[o[1]] @ Y[o[2]]
+    return A, A_t, A_tt
 
 
-def cardan_matrix(theta: np.ndarray, orders=(0, 0, 0)) -> np.ndarray:
-    """A_IK(alpha, beta, gamma) or its partial derivative of the given orders per angle."""
-    A = np.eye(3)
-    for k, ang, o in zip(_AXES, theta, orders):
-        A = A @ _elementary(k, ang, o)
-    return A
+def cardan_matrix(theta: np.ndarray) -> np.ndarray:
+    """A_IK(alpha, beta, gamma) = R_z(alpha) R_x(beta) R_y(gamma)."""
+    return _cardan(float(theta[0]), float(theta[1]), float(theta[2]))[0]
 
 
 def cardan_derivatives(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A (3, 3), A_theta (3, 3, 3) and A_theta_theta (3, 3, 3, 3)."""
-    A = cardan_matrix(theta)
-    A_t = np.zeros((3, 3, 3))
-    A_tt = np.zeros((3, 3, 3, 3))
-    for i in range(3):
-        o = [0, 0, 0]
-        o[i] = 1
-        A_t[:, :, i] = cardan_matrix(theta, o)
-        for j in range(3):
-            o2 = [0, 0, 0]
-            o2[i] += 1
-            o2[j] += 1
-            A_tt[:, :, i, j] = cardan_matrix(theta, o2)
-    return A, A_t, A_tt
+    return _cardan(float(theta[0]), float(theta[1]), float(theta[2]))
 
 
 def angles_from_matrix(A: np.ndarray, alpha_prev: float | None = None) -> np.ndarray:
@@ -80,18 +74,24 @@ def angles_from_matrix(A: np.ndarray, alpha_prev: float | None = None) -> np.nda
 
 
 def _H(theta):
-    """omega_body = H theta'; and dH/dbeta, dH/dgamma, and the second derivatives."""
-    _, b, g = theta
+    """omega_body = H theta', with dH/dtheta (3, 3, 3) and d2H/dtheta2 (3, 3, 3, 3)."""
+    return _H_compiled(float(theta[1]), float(theta[2]))
+
+
+@nb.njit(cache=True)
+def _H_compiled(b, g):
     sb, cb, sg, cg = np.sin(b), np.cos(b), np.sin(g), np.cos(g)
     H = np.array([[-sg * cb, cg, 0.0], [sb, 0.0, 1.0], [cg * cb, sg, 0.0]])
-    Hb = np.array([[sg * sb, 0, 0], [cb, 0, 0], [-cg * sb, 0, 0]])
-    Hg = np.array([[-cg * cb, -sg, 0], [0, 0, 0], [-sg * cb, cg, 0]])
-    Hbb = np.array([[sg * cb, 0, 0], [-sb, 0, 0], [-cg * cb, 0, 0]])
-    Hbg = np.array([[cg * sb, 0, 0], [0, 0, 0], [sg * sb, 0, 0]])
-    Hgg = np.array([[sg * cb, -cg, 0], [0, 0, 0], [-cg * cb, -sg, 0]])
-    H_t = np.stack([np.zeros((3, 3)), Hb, Hg], axis=-1)                        # (3, 3, 3)
+    H_t = np.zeros((3, 3, 3))
+    H_t[:, 0, 1] = (sg * sb, cb, -cg * sb)                  # d/dbeta
+    H_t[:, 0, 2] = (-cg * cb, 0.0, -sg * cb)                # d/dgamma, first column
+    H_t[:, 1, 2] = (-sg, 0.0, cg)                           # d/dgamma, second column
     H_tt = np.zeros((3, 3, 3, 3))
-    H_tt[:, :, 1, 1], H_tt[:, :, 1, 2], H_tt[:, :, 2, 1], H_tt[:, :, 2, 2] = Hbb, Hbg, Hbg, Hgg
+    H_tt[:, 0, 1, 1] = (sg * cb, -sb, -cg * cb)
+    H_tt[:, 0, 1, 2] = (cg * sb, 0.0, sg * sb)
+    H_tt[:, 0, 2, 1] = (cg * sb, 0.0, sg * sb)
+    H_tt[:, 0, 2, 2] = (sg * cb, 0.0, -cg * cb)
+    H_tt[:, 1, 2, 2] = (-cg, 0.0, -sg)
     return H, H_t, H_tt
 
 

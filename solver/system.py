@@ -50,6 +50,15 @@ class Part:
     def Mu_q(self, t, q, a):
         return _EMPTY
 
+    def Mu(self, t, q, a):
+        """M(q) a; parts with a constant mass matrix override this with a cached product."""
+        r, c, v = self.M(t, q)
+        if not len(r):
+            return None
+        out = np.zeros(len(self.qDOF))
+        np.add.at(out, r, v * a[c])
+        return out
+
     def h(self, t, q, u):
         return None
 
@@ -124,12 +133,12 @@ class System:
             asm = self._asm[kind] = Assembler(shape)
         return asm(blocks)
 
-    def _qq(self, kind: str, fn, *args, scale=None) -> sp.csr_matrix:
+    def _qq(self, kind: str, fn, args) -> sp.csr_matrix:
         blocks = []
         for p in self.parts:
             r, c, v = fn(p)(*args(p))
             if len(r):
-                blocks.append((r, c, v if scale is None else scale * v, p.qDOF, p.qDOF))
+                blocks.append((r, c, v, p.qDOF, p.qDOF))
         return self._matrix(kind, (self.nq, self.nq), blocks)
 
     def _vector(self, fn, q, extra=None) -> np.ndarray:
@@ -143,6 +152,10 @@ class System:
     # -- the interface the solvers see ----------------------------------------------------------
     def M(self, t, q) -> sp.csr_matrix:
         return self._qq("M", lambda p: p.M, lambda p: (t, q[p.qDOF]))
+
+    def Mu(self, t, q, a) -> np.ndarray:
+        """M(q) a without assembling M."""
+        return self._vector(lambda p, qp, ap: p.Mu(t, qp, ap), q, a)
 
     def Mu_q(self, t, q, a) -> sp.csr_matrix:
         return self._qq("Mu_q", lambda p: p.Mu_q, lambda p: (t, q[p.qDOF], a[p.qDOF]))

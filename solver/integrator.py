@@ -1,0 +1,210 @@
+"""Generalized-alpha for constrained mechanical systems of index 3 (Arnold & Bruls 2007, the paper's [6]).
+
+The integrator knows nothing about beams. It sees a DAE ``M(q) u' = h(t, q, u) + W(q) la``,
+``g(q) = 0``, ``q' = u``, through these functions of a ``dae`` object:
+
+``nq, nla, M(t, q), Mu(t, q, a) = M(q) a, Mu_q(t, q, a) = d(M(q) a)/dq, h(t, q, u), h_q(t, q, u), h_u(t, q, u), g(t, q), g_q(t, q),
+W_la(t, q, la), W_la_q(t, q, la)`` (matrices as scipy.sparse), and optionally
+``length_coordinates`` (bool per coordinate; others are dimensionless, e.g. directors and angles).
+
+Scheme, with the spectral radius at infinity rho_inf (notes, item 7)::
+
+    alpha_m = (2 rho_inf - 1)/(rho_inf + 1), alpha_f = rho_inf/(rho_inf + 1),
+    gamma = 1/2 + alpha_f - alpha_m, beta = (gamma + 1/2)^2 / 4
+    (1 - alpha_m) a_{n+1} + alpha_m a_n = (1 - alpha_f) v'_{n+1} + alpha_f v'_n
+    q_{n+1} = q_n + dt u_n + dt^2 (1/2 - beta) a_n + dt^2 beta a_{n+1}
+    u_{n+1} = u_n + dt (1 - gamma) a_n + dt gamma a_{n+1}
+    M(q_{n+1}) v'_{n+1} = h(q_{n+1}, u_{n+1}) + W(q_{n+1}) la_{n+1},   g(q_{n+1}) = 0
+
+Newton runs on (v'_{n+1}, la_{n+1}); the constraint rows are divided by beta' = dt^2 beta (1 - alpha_f)
+/ (1 - alpha_m), which makes the iteration matrix ``[[M + beta' K + gamma' D, -W], [G, 0]]``
+well scaled for every dt. The matrix is exact; its LU factorization is kept across iterations and
+steps while Newton contracts, and refreshed when it does not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+
+class StepError(RuntimeError):
+    """A time step failed: the message names t, the residual and the step size."""
+
+    def __init__(self, t: float, residual: float, dt: float, reason: str):
+        self.t, self.residual, self.dt = t, residual, dt
+        super().__init__(f"time step failed at t = {t:.6g} s (dt = {dt:.3g} s): {reason}, "
+                         f"scaled residual {residual:.3g}")
+
+
+def parameters(rho_inf: float) -> tuple[float, float, float, float]:
+    """(alpha_m, alpha_f, gamma, beta) from the spectral radius at infinity."""
+    if not 0.0 <= rho_inf <= 1.0:
+        raise ValueError(f"rho_inf = {rho_inf:g} is out of range: must lie in [0, 1]")
+    am = (2 * rho_inf - 1) / (rho_inf + 1)
+    af = rho_inf / (rho_inf + 1)
+    gamma = 0.5 + af - am
+    beta = 0.25 * (gamma + 0.5) ** 2
+    return am, af, gamma, beta
+
+
+@dataclass
+class State:
+    t: float
+    q: np.ndarray
+    u: np.ndarray
+    a: np.ndarray            # Newmark pseudo-acceleration
+    udot: np.ndarray         # true acceleration v'
+    la: np.ndarray
+    iterations: int = 0
+    residual: float = 0.0    # max |g| at the converged step
+
+
+@dataclass
+class Stats:
+    steps: int = 0
+    iterations: int = 0
+    factorizations: int = 0
+    jacobians: int = 0
+
+
+class GeneralizedAlpha:
+    """Index-3 generalized-alpha integrator for ``dae``.
+
+    ``force_scale`` [N] and ``length_scale`` [m] make the convergence test consistent in units:
+    a step has converged when every force row (moment rows divided by ``length_scale``) is below
+    ``rtol * force_scale`` and every constraint below ``gtol``.
+    """
+
+    def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
+                 rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.5):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt = {dt!r} is out of range: must be > 0")
+        self.dae = dae
+        self.dt = float(dt)
+        self.rho_inf = rho_inf
+        self.am, self.af, self.gamma, self.beta = parameters(rho_inf)
+        self.rtol, self.gtol, self.max_iter, self.contraction = rtol, gtol, max_iter, contraction
+        self.force_scale = force_scale
+        lengths = getattr(dae, "length_coordinates", None)
+        lengths = np.ones(dae.nq, bool) if lengths is None else np.asarray(lengths, bool)
+        self.row_scale = np.where(lengths, 1.0, 1.0 / length_scale) / force_scale
+        self.stats = Stats()
+        self._lu = None
+        f = (1 - self.af) / (1 - self.am)
+        self.beta_p = self.dt**2 * self.beta * f
+        self.gamma_p = self.dt * self.gamma * f
+
+    # -- initial state ----------------------------------------------------------------------------
+    def initial_state(self, t0: float, q0: np.ndarray, u0: np.ndarray) -> State:
+        """Consistent accelerations and multipliers at t0 from ``[[M, -W], [G, 0]] [v', la] = [h, -g_qq(u, u)]``.
+
+        The mass matrix alone may be singular (massless directors); this saddle-point matrix is not.
+        The velocity term of the acceleration-level constraint is taken by a central difference of
+        G(q) u along u (it vanishes for a start at rest).
+        """
+        dae = self.dae
+        M = dae.M(t0, q0)
+        G = dae.g_q(t0, q0)
+        hq = dae.h(t0, q0, u0)
+        unorm = np.abs(u0).max() if len(u0) else 0.0
+        if unorm > 0:
+            eps = 1e-7 / unorm
+            curv = (dae.g_q(t0, q0 + eps * u0) @ u0 - dae.g_q(t0, q0 - eps * u0) @ u0) / (2 * eps)
+        else:
+            curv = np.zeros(dae.nla)
+        K = sp.bmat([[M, -G.T], [G, None]], format="csc")
+        x = spla.splu(K).solve(np.r_[hq, -curv])
+        udot = x[:dae.nq]
+        return State(t0, q0.copy(), u0.copy(), udot.copy(), udot, x[dae.nq:], 0, float(np.abs(dae.g(t0, q0)).max(initial=0)))
+
+    # -- one step -------------------------------------------------------------------------------
+    def _kinematics(self, s: State, udot):
+        am, af, b, g, dt = self.am, self.af, self.beta, self.gamma, self.dt
+        a = (af * s.udot - am * s.a + (1 - af) * udot) / (1 - am)
+        q = s.q + dt * s.u + dt**2 * ((0.5 - b) * s.a + b * a)
+        u = s.u + dt * ((1 - g) * s.a + g * a)
+        return a, q, u
+
+    def _residual(self, t, q, u, udot, la):
+        dae = self.dae
+        R = dae.Mu(t, q, udot) - dae.h(t, q, u) - dae.W_la(t, q, la)
+        g = dae.g(t, q)
+        return R, g
+
+    def _norm(self, R, g) -> tuple[float, float]:
+        return float(np.abs(R * self.row_scale).max(initial=0)), float(np.abs(g).max(initial=0))
+
+    def _factorize(self, t, q, u, udot, la):
+        dae = self.dae
+        Kq = dae.Mu_q(t, q, udot) - dae.h_q(t, q, u) - dae.W_la_q(t, q, la)
+        S = dae.M(t, q) + self.beta_p * Kq - self.gamma_p * dae.h_u(t, q, u)
+        G = dae.g_q(t, q)
+        J = sp.bmat([[S, -G.T], [G, None]], format="csc")
+        self.stats.jacobians += 1
+        self.stats.factorizations += 1
+        self._lu = spla.splu(J, permc_spec="COLAMD")
+
+    def step(self, s: State) -> State:
+        """One step from ``s``; raises :class:`StepError` if Newton fails.
+
+        Simplified Newton: the last factorization is reused while the scaled error contracts by
+        ``contraction`` per iteration; otherwise it is refreshed at the current iterate. A step that
+        fails with an old matrix is retried once from the predictor with a fresh one.
+        """
+        t = s.t + self.dt
+        for retry in (False, True):
+            if retry or self._lu is None:
+                self._factorize(t, *self._kinematics(s, s.udot)[1:], s.udot, s.la)
+                fresh = True
+            else:
+                fresh = False
+            started_fresh = fresh
+            result, fr, gr = self._newton(s, t, fresh)
+            if result is not None:
+                return result
+            if started_fresh:
+                break
+        self._lu = None
+        finite = np.isfinite(fr) and np.isfinite(gr)
+        raise StepError(t, max(fr / self.rtol, gr / self.gtol) if finite else np.nan, self.dt,
+                        f"Newton did not converge in {self.max_iter} iterations" if finite else "NaN in the residual")
+
+    def _newton(self, s: State, t: float, fresh: bool):
+        nq = self.dae.nq
+        udot, la = s.udot.copy(), s.la.copy()
+        prev = np.inf
+        for it in range(self.max_iter + 1):
+            a, q, u = self._kinematics(s, udot)
+            R, g = self._residual(t, q, u, udot, la)
+            fr, gr = self._norm(R, g)
+            if not (np.isfinite(fr) and np.isfinite(gr)):
+                return None, fr, gr
+            if fr <= self.rtol and gr <= self.gtol:
+                self.stats.steps += 1
+                self.stats.iterations += it
+                return State(t, q, u, a, udot, la, it, gr), fr, gr
+            err = max(fr / self.rtol, gr / self.gtol)
+            if it == self.max_iter:
+                break
+            if it > 0 and err > self.contraction * prev and not fresh:
+                self._factorize(t, q, u, udot, la)
+                fresh = True
+            prev = err
+            dx = self._lu.solve(-np.r_[R, g / self.beta_p])
+            udot = udot + dx[:nq]
+            la = la + dx[nq:]
+        return None, fr, gr
+
+    def integrate(self, s: State, t_end: float) -> Iterator[State]:
+        """Steps from ``s`` until ``t_end`` (inclusive up to rounding), yielding each new state."""
+        if not (np.isfinite(t_end) and t_end > s.t):
+            raise ValueError(f"t_end = {t_end!r} is out of range: must be > {s.t:g}")
+        n = int(round((t_end - s.t) / self.dt))
+        for _ in range(n):
+            s = self.step(s)
+            yield s

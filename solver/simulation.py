@@ -1,0 +1,194 @@
+"""Time simulation of the pendulum: initial states, the step loop as a stream, and the trajectory.
+
+One code path serves every consumer: :func:`stream` yields a :class:`Frame` every ``frame_every``
+steps while it computes, so a viewer can play a run that is still running; :func:`simulate` collects
+the stream into a :class:`Trajectory` (per step: the bob's pose, the energies, Newton iterations and
+constraint residual; per frame: the spring's control points).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+
+from .integrator import GeneralizedAlpha, State, StepError
+from .pendulum import ALPHA, Z, Pendulum
+from .rigid_body import angles_from_matrix
+from .statics import ConvergenceError
+
+START_MODES = ("unloaded", "equilibrium")
+ENERGY_KEYS = ("E_kin_trans", "E_kin_rot", "E_kin_spring", "E_strain", "E_grav", "E_total")
+STEP_COLUMNS = ("t", "x", "y", "z", "alpha", "beta", "gamma") + ENERGY_KEYS + ("newton_iterations",)
+
+
+class SimulationError(RuntimeError):
+    """Bad run settings or a failed run; the message is one line."""
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """A run: the paper's by default (released at rest from the unloaded helix, dt 5e-4, 20 s)."""
+
+    t_end: float = 20.0
+    dt: float = 5e-4
+    rho_inf: float = 0.5
+    start: str = "unloaded"
+    displacement: float = 0.0       # [m] pulled down from the static equilibrium (start = equilibrium)
+    twist: float = 0.0              # [rad] turned from the static equilibrium (start = equilibrium)
+    fps: float = 60.0               # stored spring frames per simulated second
+
+    def validate(self) -> None:
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise SimulationError(f"dt = {self.dt:g} is out of range: must be > 0")
+        if not (math.isfinite(self.t_end) and self.t_end > 0):
+            raise SimulationError(f"t_end = {self.t_end:g} is out of range: must be > 0")
+        if self.dt > self.t_end:
+            raise SimulationError(f"dt = {self.dt:g} is out of range: must be <= t_end = {self.t_end:g}")
+        if not (0.0 <= self.rho_inf <= 1.0):
+            raise SimulationError(f"rho_inf = {self.rho_inf:g} is out of range: must lie in [0, 1]")
+        if self.start not in START_MODES:
+            raise SimulationError(f"start = {self.start!r} is not a start mode: must be one of {', '.join(START_MODES)}")
+        if not (math.isfinite(self.displacement) and abs(self.displacement) <= 0.2):
+            raise SimulationError(f"displacement = {self.displacement:g} m is out of range: must lie in [-0.2, 0.2] m")
+        if not (math.isfinite(self.twist) and abs(self.twist) <= 4 * math.pi):
+            raise SimulationError(f"twist = {self.twist:g} rad is out of range: must lie in [-4 pi, 4 pi] rad")
+        if not (math.isfinite(self.fps) and 0 < self.fps <= 1.0 / self.dt):
+            raise SimulationError(f"fps = {self.fps:g} is out of range: must lie in (0, 1/dt = {1 / self.dt:g}]")
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.t_end / self.dt))
+
+    @property
+    def frame_every(self) -> int:
+        return max(1, int(round(1.0 / (self.fps * self.dt))))
+
+
+@dataclass
+class Frame:
+    """The state a viewer needs at one instant (SI units, radians)."""
+
+    step: int
+    t: float
+    bob: np.ndarray            # (x, y, z, alpha, beta, gamma): centre of mass and Cardan angles
+    spring: np.ndarray         # (nbasis, 12) control points [r, d1, d2, d3]
+    energies: dict
+    newton_iterations: int
+    constraint_residual: float
+    z_equilibrium: float       # bob height at the static equilibrium (for displacement read-outs)
+
+
+@dataclass
+class Trajectory:
+    settings: RunSettings
+    steps: np.ndarray                     # (n + 1, len(STEP_COLUMNS))
+    constraint_residual: np.ndarray       # (n + 1,)
+    frame_steps: np.ndarray               # step index of each stored frame
+    spring_frames: np.ndarray             # (frames, nbasis, 12)
+    z_equilibrium: float
+    wall_seconds: float = 0.0
+    stats: dict = field(default_factory=dict)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.steps[:, STEP_COLUMNS.index(name)]
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.column("t")
+
+    def write_csv(self, path) -> None:
+        np.savetxt(path, self.steps, delimiter=",", header=",".join(STEP_COLUMNS), comments="",
+                   fmt=["%.6f"] + ["%.10e"] * (len(STEP_COLUMNS) - 2) + ["%d"])
+
+    def write_npz(self, path) -> None:
+        np.savez_compressed(path, columns=np.array(STEP_COLUMNS), steps=self.steps,
+                            constraint_residual=self.constraint_residual, frame_steps=self.frame_steps,
+                            spring_frames=self.spring_frames, z_equilibrium=self.z_equilibrium)
+
+
+class Run:
+    """A prepared run of ``model``: its initial state, the integrator and the equilibrium height."""
+
+    def __init__(self, model: Pendulum, settings: RunSettings, equilibrium=None):
+        settings.validate()
+        self.model, self.settings = model, settings
+        system = model.system
+        try:
+            self.equilibrium = equilibrium or model.static_equilibrium()
+        except ConvergenceError as exc:
+            raise SimulationError(f"static equilibrium failed: {exc}") from None
+        self.z_equilibrium = float(self.equilibrium.q[model.bob.my_qDOF][Z])
+        if settings.start == "unloaded":
+            q0 = system.q0.copy()
+        else:
+            try:
+                state, _ = model.prescribed_state(self.equilibrium, -settings.displacement, settings.twist)
+            except ConvergenceError as exc:
+                raise SimulationError(f"pulled-down start state failed: {exc}") from None
+            q0 = state.q
+        self.integrator = GeneralizedAlpha(system, settings.dt, settings.rho_inf,
+                                           force_scale=model.force_scale, length_scale=model.length_scale)
+        self.state0 = self.integrator.initial_state(0.0, q0, np.zeros(system.nq))
+
+    def record(self, s: State, alpha_prev: float | None) -> tuple[np.ndarray, dict]:
+        """The step row (STEP_COLUMNS) of state ``s``."""
+        model = self.model
+        qb = s.q[model.bob.my_qDOF]
+        E = model.system.energies(s.t, s.q, s.u)
+        E["E_total"] = sum(E[k] for k in ENERGY_KEYS[:-1])
+        row = np.r_[s.t, qb, [E[k] for k in ENERGY_KEYS], s.iterations]
+        return row, E
+
+    def frames(self, every: int | None = None, stop: Callable[[], bool] | None = None) -> Iterator[tuple[np.ndarray, float, Frame | None]]:
+        """Yield (step row, constraint residual, frame or None) for t = 0 and every step after it."""
+        model, st = self.model, self.settings
+        every = every or st.frame_every
+        s = self.state0
+        beam = model.beam.my_qDOF
+        for n in range(st.steps + 1):
+            if n:
+                if stop is not None and stop():
+                    return
+                s = self.integrator.step(s)
+            row, E = self.record(s, None)
+            frame = None
+            if n % every == 0:
+                frame = Frame(n, s.t, row[1:7].copy(), s.q[beam].reshape(-1, 12).copy(), E, s.iterations,
+                              s.residual, self.z_equilibrium)
+            yield row, s.residual, frame
+
+
+def stream(model: Pendulum, settings: RunSettings, **kw) -> Iterator[Frame]:
+    """The frames of a run as they are computed."""
+    for _, _, frame in Run(model, settings).frames(**kw):
+        if frame is not None:
+            yield frame
+
+
+def simulate(model: Pendulum, settings: RunSettings, progress: Callable[[float, int], None] | None = None,
+             on_frame: Callable[[Frame], None] | None = None, run: Run | None = None) -> Trajectory:
+    """Run to the end and keep everything; ``progress(t, step)`` is called every frame."""
+    t0 = time.perf_counter()
+    run = run or Run(model, settings)
+    n = settings.steps
+    rows = np.zeros((n + 1, len(STEP_COLUMNS)))
+    resid = np.zeros(n + 1)
+    fsteps, fspring = [], []
+    k = 0
+    for k, (row, res, frame) in enumerate(run.frames()):
+        rows[k], resid[k] = row, res
+        if frame is not None:
+            fsteps.append(frame.step)
+            fspring.append(frame.spring)
+            if on_frame is not None:
+                on_frame(frame)
+            if progress is not None:
+                progress(frame.t, frame.step)
+    st = run.integrator.stats
+    return Trajectory(settings, rows[:k + 1], resid[:k + 1], np.array(fsteps), np.array(fspring),
+                      run.z_equilibrium, time.perf_counter() - t0,
+                      dict(steps=st.steps, newton_iterations=st.iterations, factorizations=st.factorizations))
