@@ -18,8 +18,11 @@ import scipy.sparse as sp
 
 
 class Assembler:
-    def __init__(self, shape: tuple[int, int]):
+    """Sums triplet blocks into a CSR (or, with ``fmt="csc"``, CSC) matrix of fixed ``shape``."""
+
+    def __init__(self, shape: tuple[int, int], fmt: str = "csr"):
         self.shape = shape
+        self.fmt = fmt
         self._key: list | None = None
 
     def _same(self, blocks) -> bool:
@@ -31,23 +34,23 @@ class Assembler:
     def __call__(self, blocks) -> sp.csr_matrix:
         blocks = [b for b in blocks if b is not None and len(b[0])]
         if not self._same(blocks):
-            ncol = self.shape[1]
             if blocks:
                 R = np.concatenate([b[3][b[0]] for b in blocks]).astype(np.int64)
                 C = np.concatenate([b[4][b[1]] for b in blocks]).astype(np.int64)
             else:
                 R = C = np.zeros(0, dtype=np.int64)
-            lin = R * ncol + C
+            major, minor, n_major, n_minor = (R, C, *self.shape) if self.fmt == "csr" else (C, R, *self.shape[::-1])
+            lin = major * n_minor + minor
             uniq, inv = np.unique(lin, return_inverse=True)
-            rows_u = uniq // ncol
-            self._indices = (uniq % ncol).astype(np.int32)
-            self._indptr = np.searchsorted(rows_u, np.arange(self.shape[0] + 1)).astype(np.int32)
+            self._indices = (uniq % n_minor).astype(np.int32)
+            self._indptr = np.searchsorted(uniq // n_minor, np.arange(n_major + 1)).astype(np.int32)
             self._inv = inv
             self._nnz = len(uniq)
             self._key = [(b[0], b[1], b[3], b[4]) for b in blocks]
         vals = np.concatenate([np.ravel(b[2]) for b in blocks]) if blocks else np.zeros(0)
         data = np.bincount(self._inv, weights=vals, minlength=self._nnz)
-        return sp.csr_matrix((data, self._indices.copy(), self._indptr.copy()), shape=self.shape)
+        cls = sp.csr_matrix if self.fmt == "csr" else sp.csc_matrix
+        return cls((data, self._indices.copy(), self._indptr.copy()), shape=self.shape)
 
 
 def dense_pattern(n_rows: int, n_cols: int) -> tuple[np.ndarray, np.ndarray]:

@@ -89,6 +89,7 @@ class DirectorBeam(Part):
         self._N, self._dN, self._w = mesh.N, mesh.dN, mesh.w
         self.J = self._metric(mesh.quadrature)
         self._cache_internal = None
+        self._triples = np.arange(self.nq).reshape(-1, 3)     # r, d1, d2, d3 of every control point
         # strain-energy quadratures: bending and torsion (K_i) with the full Gauss rule; axial and
         # shear strains (Gamma_i) with the reduced rule unless told otherwise (module docstring)
         kG, kK, zero = section.kGamma, section.kKappa, np.zeros(3)
@@ -210,6 +211,22 @@ class DirectorBeam(Part):
     def energies(self, t, q, u):
         E_kin = 0.5 * u @ (self._M_csr @ u)
         return {"E_kin_spring": E_kin, "E_strain": self.strain_energy(q), "E_grav": -self._f_grav @ q}
+
+    def node_rotations(self, q_ref, q) -> np.ndarray:
+        """Per control point the rotation R (nbasis, 3, 3) nearest to d_i(q) = R d_i(q_ref) (Procrustes)."""
+        d = q.reshape(-1, 12)[:, 3:12].reshape(-1, 3, 3)
+        o = q_ref.reshape(-1, 12)[:, 3:12].reshape(-1, 3, 3)
+        U, _, Vt = np.linalg.svd(np.einsum("aik,aij->akj", d, o))
+        R = U @ Vt
+        flip = np.linalg.det(R) < 0
+        if flip.any():
+            U[flip, :, -1] *= -1
+            R = U @ Vt
+        return R
+
+    def corotation(self, q_ref, q):
+        R = self.node_rotations(q_ref, q)
+        return self._triples, np.repeat(R, 4, axis=0), np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3))
 
     # -- node frames for joints ----------------------------------------------------------------
     def node_dofs(self, node: int) -> np.ndarray:

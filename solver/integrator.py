@@ -19,13 +19,22 @@ Scheme, with the spectral radius at infinity rho_inf (notes, item 7)::
 Newton runs on (v'_{n+1}, la_{n+1}); the constraint rows are divided by beta' = dt^2 beta (1 - alpha_f)
 / (1 - alpha_m), which makes the iteration matrix ``[[M + beta' K + gamma' D, -W], [G, 0]]``
 well scaled for every dt. The matrix is exact; its LU factorization is kept across iterations and
-steps while Newton contracts, and refreshed when it does not.
+steps while Newton contracts, and refreshed when it does not. A DAE that says how its vectors turn
+(``corotation(q_ref, q)``, an orthogonal P with J(q) ~ P J(q_ref) P^T) lets an old factorization
+follow a spring that twists by several radians: without it the pendulum needs a new matrix nearly
+every step once it spins, with it one every few dozen. Anderson acceleration of the simplified
+Newton iteration (a small least-squares problem per iteration) keeps the iteration converging with an
+older matrix. With ``background=True`` a refreshed matrix is factorized on another core while the
+iteration goes on (SuperLU releases the GIL); the result then depends on timing within the Newton
+tolerance, so the default is the reproducible synchronous mode.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Iterator
+
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.sparse as sp
@@ -75,13 +84,17 @@ class Stats:
 class GeneralizedAlpha:
     """Index-3 generalized-alpha integrator for ``dae``.
 
-    ``force_scale`` [N] and ``length_scale`` [m] make the convergence test consistent in units:
-    a step has converged when every force row (moment rows divided by ``length_scale``) is below
-    ``rtol * force_scale`` and every constraint below ``gtol``.
+    ``force_scale`` [N] and ``length_scale`` [m] make the convergence test consistent in units.
+    A step has converged when every constraint is below ``gtol`` and either the Newton increment,
+    measured as a displacement (beta' times the acceleration increment, dimensionless coordinates
+    times ``length_scale``; multipliers as beta' la / m), is below ``qtol`` [m], or every force row
+    (moment rows divided by ``length_scale``) is below ``rtol * force_scale``. The increment test is
+    the one that matters for a slender beam: a nanometre of axial strain already costs EA/l * 1e-9 N.
     """
 
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
-                 rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.5):
+                 rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.5,
+                 anderson: int = 4, background: bool = False, qtol: float = 1e-8):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is out of range: must be > 0")
         self.dae = dae
@@ -95,9 +108,20 @@ class GeneralizedAlpha:
         self.row_scale = np.where(lengths, 1.0, 1.0 / length_scale) / force_scale
         self.stats = Stats()
         self._lu = None
+        self._pending = None
+        self.anderson = anderson
+        self.qtol = qtol
+        self._corotate = hasattr(dae, "corotation")
+        self.background = background
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="factorize") if background else None
+        # Anderson's least squares in consistent units: increments as positions (m) via beta'
+        wq = np.where(lengths, 1.0, length_scale)
+        self._aa_weight = None
         f = (1 - self.af) / (1 - self.am)
         self.beta_p = self.dt**2 * self.beta * f
         self.gamma_p = self.dt * self.gamma * f
+        mass_scale = force_scale / 9.81
+        self._aa_weight = np.r_[self.beta_p * wq, np.full(dae.nla, self.beta_p / mass_scale)]
 
     # -- initial state ----------------------------------------------------------------------------
     def initial_state(self, t0: float, q0: np.ndarray, u0: np.ndarray) -> State:
@@ -139,36 +163,61 @@ class GeneralizedAlpha:
     def _norm(self, R, g) -> tuple[float, float]:
         return float(np.abs(R * self.row_scale).max(initial=0)), float(np.abs(g).max(initial=0))
 
-    def _factorize(self, t, q, u, udot, la):
+    def iteration_matrix(self, t, q, u, udot, la) -> sp.csc_matrix:
+        """``[[M + beta' K + gamma' D, -W], [G, 0]]`` with K = d(Ma - h - W la)/dq, D = -dh/du."""
         dae = self.dae
+        if hasattr(dae, "iteration_matrix"):
+            return dae.iteration_matrix(t, q, u, udot, la, 1.0, self.beta_p, self.gamma_p)
         Kq = dae.Mu_q(t, q, udot) - dae.h_q(t, q, u) - dae.W_la_q(t, q, la)
         S = dae.M(t, q) + self.beta_p * Kq - self.gamma_p * dae.h_u(t, q, u)
         G = dae.g_q(t, q)
-        J = sp.bmat([[S, -G.T], [G, None]], format="csc")
+        return sp.bmat([[S, -G.T], [G, None]], format="csc")
+
+    def _factorize(self, t, q, u, udot, la, wait: bool = True):
+        """Refresh the factorization at the given iterate: now, or (``wait=False`` with a background
+        worker) on the other core while the iterations go on with the old one."""
+        J = self.iteration_matrix(t, q, u, udot, la)
         self.stats.jacobians += 1
         self.stats.factorizations += 1
-        self._lu = spla.splu(J, permc_spec="COLAMD")
+        if wait or self._pool is None:
+            self._lu = (spla.splu(J, permc_spec="COLAMD"), q.copy())
+            self._pending = None
+        else:
+            self._pending = (self._pool.submit(spla.splu, J, permc_spec="COLAMD"), q.copy())
+
+    def _swap_in(self, block: bool = False) -> bool:
+        """Adopt a finished background factorization; True if the matrix changed."""
+        if self._pending is None or not (block or self._pending[0].done()):
+            return False
+        self._lu = (self._pending[0].result(), self._pending[1])
+        self._pending = None
+        return True
+
+    def _solve(self, q, rhs):
+        """Newton increment with the kept factorization, turned to the current configuration when the
+        DAE knows how its vectors rotate: J(q)^-1 ~ P J(q_ref)^-1 P^T (see System.corotation)."""
+        lu, q_ref = self._lu
+        if not self._corotate:
+            return lu.solve(rhs)
+        P = self.dae.corotation(q_ref, q)
+        return P.apply(lu.solve(P.apply(rhs, transpose=True)))
 
     def step(self, s: State) -> State:
         """One step from ``s``; raises :class:`StepError` if Newton fails.
 
-        Simplified Newton: the last factorization is reused while the scaled error contracts by
-        ``contraction`` per iteration; otherwise it is refreshed at the current iterate. A step that
+        Simplified Newton with Anderson acceleration (memory ``anderson``): the factorization is reused
+        across iterations and steps while the scaled error contracts by ``contraction`` per iteration;
+        otherwise it is refreshed at the current iterate (in the background if enabled). A step that
         fails with an old matrix is retried once from the predictor with a fresh one.
         """
         t = s.t + self.dt
         for retry in (False, True):
             if retry or self._lu is None:
+                self._swap_in(block=True)
                 self._factorize(t, *self._kinematics(s, s.udot)[1:], s.udot, s.la)
-                fresh = True
-            else:
-                fresh = False
-            started_fresh = fresh
-            result, fr, gr = self._newton(s, t, fresh)
+            result, fr, gr = self._newton(s, t, fresh=retry)
             if result is not None:
                 return result
-            if started_fresh:
-                break
         self._lu = None
         finite = np.isfinite(fr) and np.isfinite(gr)
         raise StepError(t, max(fr / self.rtol, gr / self.gtol) if finite else np.nan, self.dt,
@@ -176,29 +225,70 @@ class GeneralizedAlpha:
 
     def _newton(self, s: State, t: float, fresh: bool):
         nq = self.dae.nq
-        udot, la = s.udot.copy(), s.la.copy()
+        x = np.concatenate((s.udot, s.la))
+        dF, dG = [], []
+        f_prev = gx_prev = None
         prev = np.inf
+        fr = gr = np.nan
         for it in range(self.max_iter + 1):
+            udot, la = x[:nq], x[nq:]
             a, q, u = self._kinematics(s, udot)
             R, g = self._residual(t, q, u, udot, la)
             fr, gr = self._norm(R, g)
             if not (np.isfinite(fr) and np.isfinite(gr)):
                 return None, fr, gr
             if fr <= self.rtol and gr <= self.gtol:
-                self.stats.steps += 1
-                self.stats.iterations += it
-                return State(t, q, u, a, udot, la, it, gr), fr, gr
-            err = max(fr / self.rtol, gr / self.gtol)
+                return self._accept(t, q, u, a, udot, la, it, gr), fr, gr
             if it == self.max_iter:
                 break
-            if it > 0 and err > self.contraction * prev and not fresh:
-                self._factorize(t, q, u, udot, la)
-                fresh = True
-            prev = err
-            dx = self._lu.solve(-np.r_[R, g / self.beta_p])
-            udot = udot + dx[:nq]
-            la = la + dx[nq:]
+            if self._swap_in():
+                dF.clear()
+                dG.clear()
+                f_prev = None
+            f = self._solve(q, -np.concatenate((R, g / self.beta_p)))
+            gx = x + f
+            if self.anderson and f_prev is not None:
+                dF.append((f - f_prev) * self._aa_weight)
+                dG.append(gx - gx_prev)
+                if len(dF) > self.anderson:
+                    dF.pop(0)
+                    dG.pop(0)
+                F = np.column_stack(dF)
+                FtF = F.T @ F
+                gam = np.linalg.solve(FtF + 1e-14 * np.trace(FtF) * np.eye(len(dF)), F.T @ (f * self._aa_weight))
+                x_new = gx - np.column_stack(dG) @ gam
+            else:
+                x_new = gx
+            step = float(np.abs((x_new - x) * self._aa_weight).max())
+            f_prev, gx_prev = f, gx
+            x = x_new
+            if step <= self.qtol:
+                # converged on the increment: accept x; its constraint residual is cheap to check
+                udot, la = x[:nq], x[nq:]
+                a, q, u = self._kinematics(s, udot)
+                gr = float(np.abs(self.dae.g(t, q)).max(initial=0))
+                if gr <= self.gtol:
+                    return self._accept(t, q, u, a, udot, la, it + 1, gr), fr, gr
+            elif it > 0 and step > self.contraction * prev and not fresh and self._pending is None:
+                self._factorize(t, q, u, udot, la, wait=not self.background)
+                fresh = not self.background
+                if fresh:
+                    dF.clear()
+                    dG.clear()
+                    f_prev = None
+            prev = step
         return None, fr, gr
+
+    def _accept(self, t, q, u, a, udot, la, iterations, gr) -> State:
+        self.stats.steps += 1
+        self.stats.iterations += iterations
+        return State(t, q, u, a, udot.copy(), la.copy(), iterations, gr)
+
+    def close(self) -> None:
+        """Stop the background worker (if any)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     def integrate(self, s: State, t_end: float) -> Iterator[State]:
         """Steps from ``s`` until ``t_end`` (inclusive up to rounding), yielding each new state."""

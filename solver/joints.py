@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rigid_body import RigidBodyCardan, cardan_derivatives
+from .rigid_body import RigidBodyCardan, cardan_derivatives, cardan_matrix
 from .system import Part
 
 
@@ -33,6 +33,9 @@ class BeamNodeFrame:
     def evaluate(self, q):
         """r, r_q, r_qq, A, A_q, A_qq (None for vanishing second derivatives)."""
         return q[0:3], self.r_q, None, q[3:12].reshape(3, 3).T, self.A_q, None
+
+    def rotation(self, q_ref, q):
+        return self.part.node_rotations(q_ref, q)[0]
 
 
 class BodyFrame:
@@ -57,6 +60,9 @@ class BodyFrame:
         A_qq[:, :, 3:, 3:] = A_tt
         return r, r_q, r_qq, A, A_q, A_qq
 
+    def rotation(self, q_ref, q):
+        return cardan_matrix(q[3:6]) @ cardan_matrix(q_ref[3:6]).T
+
 
 class FixedFrame:
     """A frame fixed in space (the clamp)."""
@@ -70,6 +76,9 @@ class FixedFrame:
 
     def evaluate(self, q):
         return self.r, np.zeros((3, 0)), None, self.A, np.zeros((3, 3, 0)), None
+
+    def rotation(self, q_ref, q):
+        return np.eye(3)
 
 
 def _skew_rows(X):
@@ -123,6 +132,11 @@ class RigidConnection(Part):
         out = (self.f1.evaluate(q[:n1]), self.f2.evaluate(q[n1:]))
         self._cache = (q.copy(), out)
         return out
+
+    def corotation(self, q_ref, q):
+        n1 = self._n1
+        R = self.f1.rotation(q_ref[:n1], q[:n1])
+        return np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3)), np.array([[0, 1, 2]]), R[None]
 
     def g(self, t, q):
         (r1, _, _, A1, _, _), (r2, _, _, A2, _, _) = self._eval(q)

@@ -189,6 +189,10 @@ class RigidBodyCardan(Part):
     def f_load(self, t, q):
         return np.r_[self.mass * self.gravity, 0.0, 0.0, 0.0]
 
+    def corotation(self, q_ref, q):
+        R = cardan_matrix(q[3:6]) @ cardan_matrix(q_ref[3:6]).T
+        return np.array([[0, 1, 2]]), R[None], np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3))
+
     def energies(self, t, q, u):
         om = self.angular_velocity(q, u)
         return {"E_kin_trans": 0.5 * self.mass * u[:3] @ u[:3],

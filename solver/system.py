@@ -92,6 +92,31 @@ class Part:
     def energies(self, t, q, u) -> dict[str, float]:
         return {}
 
+    def corotation(self, q_ref, q):
+        """How this part's vectors turn between two configurations, for reusing an iteration matrix.
+
+        Returns None (nothing turns) or ``(q_triples, R_q, la_triples, R_la)``: local indices (k, 3)
+        of coordinates (of ``qDOF``) and of own multipliers that transform as vectors, with a
+        rotation (k, 3, 3) each, such that the system's Jacobian at q is close to the rotated
+        Jacobian at q_ref (exact for a rigid rotation of everything).
+        """
+        return None
+
+
+class Corotation:
+    """x -> P x and P^T x for P = blockdiag of rotations on index triples (identity elsewhere)."""
+
+    def __init__(self, triples: np.ndarray, R: np.ndarray):
+        self.triples, self.R = triples, R
+
+    def apply(self, x: np.ndarray, transpose: bool = False) -> np.ndarray:
+        if not len(self.triples):
+            return x
+        y = x.copy()
+        v = x[self.triples]
+        y[self.triples] = np.einsum("kji,kj->ki" if transpose else "kij,kj->ki", self.R, v)
+        return y
+
 
 class System:
     """Assembles parts into one constrained mechanical system (sparse).
@@ -125,12 +150,13 @@ class System:
         self.length_coordinates = lengths
         self.load = 1.0
         self._asm = defaultdict(lambda: None)
+        self._kkt_rows: dict = {}
 
     # -- helpers -------------------------------------------------------------------------------
-    def _matrix(self, kind: str, shape, blocks) -> sp.csr_matrix:
+    def _matrix(self, kind: str, shape, blocks, fmt: str = "csr") -> sp.csr_matrix:
         asm = self._asm[kind]
         if asm is None:
-            asm = self._asm[kind] = Assembler(shape)
+            asm = self._asm[kind] = Assembler(shape, fmt)
         return asm(blocks)
 
     def _qq(self, kind: str, fn, args) -> sp.csr_matrix:
@@ -212,6 +238,57 @@ class System:
                 if len(r):
                     blocks.append((r, c, v, p.qDOF, p.qDOF))
         return self._matrix("W_la_q", (self.nq, self.nq), blocks)
+
+    def iteration_matrix(self, t, q, u, a, la, cM: float, cK: float, cD: float) -> sp.csc_matrix:
+        """The Newton matrix of implicit integrators, assembled in one pass (CSC):
+
+        ``[[cM M + cK (d(Ma)/dq - dh/dq - d(W la)/dq) - cD dh/du, -W], [W^T, 0]]``
+
+        Contributions of a part that share one triplet pattern are summed before the scatter.
+        """
+        n = self.nq
+        blocks = []
+        for p in self.parts:
+            qp, up = q[p.qDOF], u[p.qDOF]
+            groups: dict = {}
+            terms = [(p.M(t, qp), cM), (p.Mu_q(t, qp, a[p.qDOF]), cK), (p.h_q(t, qp, up), -cK),
+                     (p.f_load_q(t, qp), -cK * self.load), (p.h_u(t, qp, up), -cD)]
+            if p.nla:
+                terms.append((p.W_la_q(t, qp, la[p.laDOF]), -cK))
+            for (r, c, v), coef in terms:
+                if len(r) and coef != 0.0:
+                    key = (id(r), id(c))
+                    if key in groups:
+                        groups[key][2] = groups[key][2] + coef * v
+                    else:
+                        groups[key] = [r, c, coef * v]
+            for r, c, v in groups.values():
+                blocks.append((r, c, v, p.qDOF, p.qDOF))
+            if p.nla:
+                r, c, v = p.g_q(t, qp)
+                rows = self._kkt_rows.setdefault(id(p), n + p.laDOF)
+                blocks.append((r, c, v, rows, p.qDOF))          # W^T below
+                blocks.append((c, r, -v, p.qDOF, rows))         # -W to the right
+        return self._matrix("kkt", (n + self.nla, n + self.nla), blocks, fmt="csc")
+
+    def corotation(self, q_ref, q) -> "Corotation":
+        """The orthogonal map P with J(q) ~ P J(q_ref) P^T on [q; la] vectors (see Part.corotation)."""
+        idx, rots = [], []
+        n = self.nq
+        for p in self.parts:
+            out = p.corotation(q_ref[p.qDOF], q[p.qDOF])
+            if out is None:
+                continue
+            qt, Rq, lt, Rl = out
+            if len(qt):
+                idx.append(p.qDOF[qt])
+                rots.append(Rq)
+            if len(lt):
+                idx.append(n + p.laDOF[lt])
+                rots.append(Rl)
+        if not idx:
+            return Corotation(np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3)))
+        return Corotation(np.concatenate(idx), np.concatenate(rots))
 
     def energies(self, t, q, u) -> dict[str, float]:
         out: dict[str, float] = {}
