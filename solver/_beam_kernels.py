@@ -89,41 +89,69 @@ def _strain_gradients(rp, d, dp, J, cyc):
 
 @nb.njit(cache=True)
 def internal_forces(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, nq):
-    """f_int = -dE/dq with E = int W J dxi (paper eq. (2)), and the strain energy E."""
+    """f_int = -dE/dq with E = int W J dxi (paper eq. (2)), and the strain energy E.
+
+    With n_i = kG_i (Gamma_i - Gamma0_i) and m_i = kK_i (K_i - K0_i), the point gradient of J W is
+    d/dr' = n_i d_i, d/dd_i = n_i r' + 1/2 m_l (...), d/dd_i' = 1/2 m_l (...) as in eq. (2).
+    """
     ne, ng, nn = N.shape
     f = np.zeros(nq)
     E = 0.0
+    rp = np.zeros(3)
+    d = np.zeros((3, 3))
+    dp = np.zeros((3, 3))
+    pg = np.zeros((7, 3))
+    fe = np.zeros(12 * nn)
     for e in range(ne):
-        qe = q[eldof[e]]
-        fe = np.zeros(12 * nn)
+        fe[:] = 0.0
         for g in range(ng):
-            if w[e, g] == 0.0:
+            wg = w[e, g]
+            if wg == 0.0:
                 continue
             Ng, dNg = N[e, g], dN[e, g]
             Jg = J[e, g]
-            rp, d, dp = _point_fields(qe, Ng, dNg, nn)
-            G, K = _strains(rp, d, dp, Jg, _CYC)
-            dS = _strain_gradients(rp, d, dp, Jg, _CYC)
-            # point gradient of J W: sum_s C_s (s - s0) J dS[s]
-            pg = np.zeros((7, 3))
-            for s in range(6):
-                if s < 3:
-                    c = kG[e, g, s] * (G[s] - Gam0[e, g, s])
-                    E += 0.5 * w[e, g] * Jg * kG[e, g, s] * (G[s] - Gam0[e, g, s]) ** 2
-                else:
-                    c = kK[e, g, s - 3] * (K[s - 3] - Kap0[e, g, s - 3])
-                    E += 0.5 * w[e, g] * Jg * kK[e, g, s - 3] * (K[s - 3] - Kap0[e, g, s - 3]) ** 2
-                for v in range(7):
+            rp[:] = 0.0
+            d[:, :] = 0.0
+            dp[:, :] = 0.0
+            for a in range(nn):
+                o = eldof[e, 12 * a]
+                for x in range(3):
+                    rp[x] += dNg[a] * q[o + x]
+                    for i in range(3):
+                        v = q[o + 3 + 3 * i + x]
+                        d[i, x] += Ng[a] * v
+                        dp[i, x] += dNg[a] * v
+            pg[:, :] = 0.0
+            for i in range(3):
+                if kG[e, g, i] != 0.0:
+                    Gi = (rp[0] * d[i, 0] + rp[1] * d[i, 1] + rp[2] * d[i, 2]) / Jg - Gam0[e, g, i]
+                    n = kG[e, g, i] * Gi
+                    E += 0.5 * wg * Jg * n * Gi
                     for x in range(3):
-                        pg[v, x] += c * Jg * dS[s, v, x]
+                        pg[0, x] += n * d[i, x]
+                        pg[1 + i, x] += n * rp[x]
+                if kK[e, g, i] != 0.0:
+                    j, kk = _CYC[i, 1], _CYC[i, 2]
+                    s = 0.0
+                    for x in range(3):
+                        s += d[kk, x] * dp[j, x] - d[j, x] * dp[kk, x]
+                    Ki = 0.5 * s / Jg - Kap0[e, g, i]
+                    m = kK[e, g, i] * Ki
+                    E += 0.5 * wg * Jg * m * Ki
+                    hm = 0.5 * m
+                    for x in range(3):
+                        pg[1 + kk, x] += hm * dp[j, x]
+                        pg[4 + j, x] += hm * d[kk, x]
+                        pg[1 + j, x] -= hm * dp[kk, x]
+                        pg[4 + kk, x] -= hm * d[j, x]
             for a in range(nn):
                 o = 12 * a
                 for x in range(3):
-                    fe[o + x] -= w[e, g] * dNg[a] * pg[0, x]
+                    fe[o + x] -= wg * dNg[a] * pg[0, x]
                     for i in range(3):
-                        fe[o + 3 + 3 * i + x] -= w[e, g] * (Ng[a] * pg[1 + i, x] + dNg[a] * pg[4 + i, x])
-        for m in range(12 * nn):
-            f[eldof[e, m]] += fe[m]
+                        fe[o + 3 + 3 * i + x] -= wg * (Ng[a] * pg[1 + i, x] + dNg[a] * pg[4 + i, x])
+        for mm in range(12 * nn):
+            f[eldof[e, mm]] += fe[mm]
     return f, E
 
 
@@ -249,29 +277,36 @@ def _multiplier_fields(lae, Ng, nn):
 
 
 @nb.njit(cache=True)
-def ortho_forces(q, la, eldof, N, w, nq):
-    """W lambda = g_q^T lambda: the constraint forces on the directors."""
+def ortho_forces(q, la, eldof, N, w, nq, nla):
+    """W lambda = g_q^T lambda (the constraint forces on the directors) and g itself, in one pass."""
     ne, ng, nn = N.shape
     f = np.zeros(nq)
+    gv = np.zeros(nla)
+    d = np.zeros((3, 3))
     for e in range(ne):
-        qe = q[eldof[e]]
         lae = la[6 * e: 6 * (e + nn)]
         for gp in range(ng):
             Ng = N[e, gp]
-            d = np.zeros((3, 3))
+            wg = w[e, gp]
+            d[:, :] = 0.0
             for a in range(nn):
+                o = eldof[e, 12 * a]
                 for i in range(3):
                     for x in range(3):
-                        d[i, x] += Ng[a] * qe[12 * a + 3 + 3 * i + x]
+                        d[i, x] += Ng[a] * q[o + 3 + 3 * i + x]
+            for p in range(6):
+                i, j = PAIRS[p, 0], PAIRS[p, 1]
+                v = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2] - (1.0 if i == j else 0.0)
+                for a in range(nn):
+                    gv[6 * (e + a) + p] += wg * Ng[a] * v
             L = _multiplier_fields(lae, Ng, nn)
             for b in range(nn):
+                o = eldof[e, 12 * b]
                 for i in range(3):
                     for x in range(3):
-                        s = 0.0
-                        for j in range(3):
-                            s += L[i, j] * d[j, x]
-                        f[eldof[e, 12 * b + 3 + 3 * i + x]] += w[e, gp] * Ng[b] * s
-    return f
+                        s = L[i, 0] * d[0, x] + L[i, 1] * d[1, x] + L[i, 2] * d[2, x]
+                        f[o + 3 + 3 * i + x] += wg * Ng[b] * s
+    return f, gv
 
 
 @nb.njit(cache=True)

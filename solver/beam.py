@@ -89,6 +89,7 @@ class DirectorBeam(Part):
         self._N, self._dN, self._w = mesh.N, mesh.dN, mesh.w
         self.J = self._metric(mesh.quadrature)
         self._cache_internal = None
+        self._cache_g = None
         self._triples = np.arange(self.nq).reshape(-1, 3)     # r, d1, d2, d3 of every control point
         # strain-energy quadratures: bending and torsion (K_i) with the full Gauss rule; axial and
         # shear strains (Gamma_i) with the reduced rule unless told otherwise (module docstring)
@@ -191,6 +192,9 @@ class DirectorBeam(Part):
         return self._f_grav
 
     def g(self, t, q):
+        cache = self._cache_g
+        if cache is not None and np.array_equal(cache[0], q):
+            return cache[1]
         return kern.ortho_constraints(np.ascontiguousarray(q), self.eldof, self._N, self._w, self.nla)
 
     def g_q(self, t, q):
@@ -198,8 +202,11 @@ class DirectorBeam(Part):
         return self._pat_g[0], self._pat_g[1], Ge.ravel()
 
     def W_la(self, t, q, la):
-        return kern.ortho_forces(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof, self._N,
-                                 self._w, self.nq)
+        """g_q^T la; g at the same q comes out of the same pass and is kept for :meth:`g`."""
+        f, g = kern.ortho_forces(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof, self._N,
+                                 self._w, self.nq, self.nla)
+        self._cache_g = (q.copy(), g)
+        return f
 
     def W_la_q(self, t, q, la):
         Ke = kern.ortho_forces_jacobian(np.ascontiguousarray(la), self.eldof, self._N, self._w)

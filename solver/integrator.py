@@ -193,14 +193,16 @@ class GeneralizedAlpha:
         self._pending = None
         return True
 
-    def _solve(self, q, rhs):
+    def _solve(self, q, rhs, P=None):
         """Newton increment with the kept factorization, turned to the current configuration when the
-        DAE knows how its vectors rotate: J(q)^-1 ~ P J(q_ref)^-1 P^T (see System.corotation)."""
+        DAE knows how its vectors rotate: J(q)^-1 ~ P J(q_ref)^-1 P^T (see System.corotation).
+        Returns the increment and P (reused for the other iterations of the step)."""
         lu, q_ref = self._lu
         if not self._corotate:
-            return lu.solve(rhs)
-        P = self.dae.corotation(q_ref, q)
-        return P.apply(lu.solve(P.apply(rhs, transpose=True)))
+            return lu.solve(rhs), None
+        if P is None:
+            P = self.dae.corotation(q_ref, q)
+        return P.apply(lu.solve(P.apply(rhs, transpose=True))), P
 
     def step(self, s: State) -> State:
         """One step from ``s``; raises :class:`StepError` if Newton fails.
@@ -208,29 +210,32 @@ class GeneralizedAlpha:
         Simplified Newton with Anderson acceleration (memory ``anderson``): the factorization is reused
         across iterations and steps while the scaled error contracts by ``contraction`` per iteration;
         otherwise it is refreshed at the current iterate (in the background if enabled). A step that
-        fails with an old matrix is retried once from the predictor with a fresh one.
+        fails is retried once from the predictor with a fresh matrix, twice the iterations and the
+        matrix refreshed whenever the contraction stalls (Newton proper).
         """
         t = s.t + self.dt
         for retry in (False, True):
             if retry or self._lu is None:
                 self._swap_in(block=True)
                 self._factorize(t, *self._kinematics(s, s.udot)[1:], s.udot, s.la)
-            result, fr, gr = self._newton(s, t, fresh=retry)
+            result, fr, gr = self._newton(s, t, fresh=retry, full=retry)
             if result is not None:
                 return result
         self._lu = None
         finite = np.isfinite(fr) and np.isfinite(gr)
         raise StepError(t, max(fr / self.rtol, gr / self.gtol) if finite else np.nan, self.dt,
-                        f"Newton did not converge in {self.max_iter} iterations" if finite else "NaN in the residual")
+                        f"Newton did not converge in {self.max_iter} + {2 * self.max_iter} iterations" if finite
+                        else "NaN in the residual")
 
-    def _newton(self, s: State, t: float, fresh: bool):
+    def _newton(self, s: State, t: float, fresh: bool, full: bool = False):
         nq = self.dae.nq
         x = np.concatenate((s.udot, s.la))
         dF, dG = [], []
-        f_prev = gx_prev = None
+        f_prev = gx_prev = P = None
         prev = np.inf
         fr = gr = np.nan
-        for it in range(self.max_iter + 1):
+        max_iter = self.max_iter if not full else 2 * self.max_iter
+        for it in range(max_iter + 1):
             udot, la = x[:nq], x[nq:]
             a, q, u = self._kinematics(s, udot)
             R, g = self._residual(t, q, u, udot, la)
@@ -239,13 +244,13 @@ class GeneralizedAlpha:
                 return None, fr, gr
             if fr <= self.rtol and gr <= self.gtol:
                 return self._accept(t, q, u, a, udot, la, it, gr), fr, gr
-            if it == self.max_iter:
+            if it == max_iter:
                 break
             if self._swap_in():
                 dF.clear()
                 dG.clear()
-                f_prev = None
-            f = self._solve(q, -np.concatenate((R, g / self.beta_p)))
+                f_prev = P = None
+            f, P = self._solve(q, -np.concatenate((R, g / self.beta_p)), P)
             gx = x + f
             if self.anderson and f_prev is not None:
                 dF.append((f - f_prev) * self._aa_weight)
@@ -269,13 +274,16 @@ class GeneralizedAlpha:
                 gr = float(np.abs(self.dae.g(t, q)).max(initial=0))
                 if gr <= self.gtol:
                     return self._accept(t, q, u, a, udot, la, it + 1, gr), fr, gr
-            elif it > 0 and step > self.contraction * prev and not fresh and self._pending is None:
-                self._factorize(t, q, u, udot, la, wait=not self.background)
+            elif (it > 0 and step > self.contraction * prev and step > 10 * self.qtol
+                  and (full or not fresh) and self._pending is None):
+                # the old matrix no longer contracts (a failed attempt refreshes it as often as needed)
+                a, q, u = self._kinematics(s, x[:nq])
+                self._factorize(t, q, u, x[:nq], x[nq:], wait=not self.background)
                 fresh = not self.background
                 if fresh:
                     dF.clear()
                     dG.clear()
-                    f_prev = None
+                    f_prev = P = None
             prev = step
         return None, fr, gr
 

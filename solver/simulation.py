@@ -169,26 +169,44 @@ def stream(model: Pendulum, settings: RunSettings, **kw) -> Iterator[Frame]:
             yield frame
 
 
-def simulate(model: Pendulum, settings: RunSettings, progress: Callable[[float, int], None] | None = None,
-             on_frame: Callable[[Frame], None] | None = None, run: Run | None = None) -> Trajectory:
-    """Run to the end and keep everything; ``progress(t, step)`` is called every frame."""
+def collect(run: Run, progress: Callable[[float, int], None] | None = None,
+            on_frame: Callable[[Frame], None] | None = None) -> tuple[Trajectory, BaseException | None]:
+    """Run ``run`` to its end and keep everything. A failed step or Ctrl-C ends the run early: the
+    trajectory then holds every converged step, and the exception is returned beside it."""
     t0 = time.perf_counter()
-    run = run or Run(model, settings)
+    settings = run.settings
     n = settings.steps
     rows = np.zeros((n + 1, len(STEP_COLUMNS)))
     resid = np.zeros(n + 1)
     fsteps, fspring = [], []
-    k = 0
-    for k, (row, res, frame) in enumerate(run.frames()):
-        rows[k], resid[k] = row, res
-        if frame is not None:
-            fsteps.append(frame.step)
-            fspring.append(frame.spring)
-            if on_frame is not None:
-                on_frame(frame)
-            if progress is not None:
-                progress(frame.t, frame.step)
+    k = -1
+    error = None
+    try:
+        for k, (row, res, frame) in enumerate(run.frames()):
+            rows[k], resid[k] = row, res
+            if frame is not None:
+                fsteps.append(frame.step)
+                fspring.append(frame.spring)
+                if on_frame is not None:
+                    on_frame(frame)
+                if progress is not None:
+                    progress(frame.t, frame.step)
+    except (StepError, KeyboardInterrupt) as exc:
+        error = exc
+    finally:
+        run.integrator.close()
     st = run.integrator.stats
-    return Trajectory(settings, rows[:k + 1], resid[:k + 1], np.array(fsteps), np.array(fspring),
-                      run.z_equilibrium, time.perf_counter() - t0,
+    nb = run.model.beam.nnodes
+    traj = Trajectory(settings, rows[:k + 1], resid[:k + 1], np.array(fsteps, dtype=int),
+                      np.array(fspring).reshape(-1, nb, 12), run.z_equilibrium, time.perf_counter() - t0,
                       dict(steps=st.steps, newton_iterations=st.iterations, factorizations=st.factorizations))
+    return traj, error
+
+
+def simulate(model: Pendulum, settings: RunSettings, progress: Callable[[float, int], None] | None = None,
+             on_frame: Callable[[Frame], None] | None = None, run: Run | None = None) -> Trajectory:
+    """Run to the end and return the trajectory; a failed step raises :class:`StepError`."""
+    traj, error = collect(run or Run(model, settings), progress, on_frame)
+    if error is not None:
+        raise error
+    return traj

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -94,6 +96,119 @@ def info(
         f"  computed in   {card.seconds:.2f} s",
     ]
     typer.echo("\n".join(lines))
+
+
+StartOpt = typer.Option("unloaded", "--start", help="unloaded (the paper's release) or equilibrium.")
+
+
+def run_settings(t_end, dt, rho_inf, start, displacement_mm, twist_deg, fps=60.0):
+    """Validated RunSettings from command-line values (mm, degrees)."""
+    from solver.simulation import RunSettings, SimulationError
+
+    st = RunSettings(t_end=t_end, dt=dt, rho_inf=rho_inf, start=start, displacement=displacement_mm * 1e-3,
+                     twist=math.radians(twist_deg), fps=fps)
+    try:
+        st.validate()
+    except SimulationError as exc:
+        msg = str(exc)
+        for name, opt in (("t_end", "--t-end"), ("dt", "--dt"), ("rho_inf", "--rho-inf"), ("start", "--start"),
+                          ("fps", "--fps")):
+            if msg.startswith(name + " "):
+                msg = opt + msg[len(name):]
+        if msg.startswith("displacement"):
+            msg = f"--displacement {displacement_mm:g} mm is out of range: must lie in [-200, 200] mm"
+        if msg.startswith("twist"):
+            msg = f"--twist {twist_deg:g} deg is out of range: must lie in [-720, 720] deg"
+        fail(msg)
+    if start == "unloaded" and (displacement_mm or twist_deg):
+        fail("--displacement and --twist apply to --start equilibrium only")
+    return st
+
+
+def output_stem(out: Path) -> Path:
+    """FILE or FILE.csv/.npz -> FILE; the directory must exist and be writable (checked now)."""
+    stem = out.with_suffix("") if out.suffix in (".csv", ".npz") else out
+    parent = stem.parent if str(stem.parent) else Path(".")
+    if not parent.is_dir():
+        fail(f"--out {out}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        fail(f"--out {out}: directory {str(parent)!r} is not writable")
+    return stem
+
+
+def run_to_files(params, st, stem: Path, label: str = "simulating"):
+    """Simulate with a progress bar and write STEM.csv and STEM.npz (also after Ctrl-C or a failed step)."""
+    from solver.integrator import StepError
+    from solver.pendulum import Pendulum
+    from solver.simulation import Run, SimulationError, collect
+
+    from .progress import Progress
+
+    model = Pendulum(params)
+    try:
+        run = Run(model, st)
+    except SimulationError as exc:
+        fail(str(exc))
+    bar = Progress(st.t_end, st.steps, label)
+    traj, error = collect(run, progress=bar)
+    bar.close()
+    traj.write_csv(stem.with_suffix(".csv"))
+    traj.write_npz(stem.with_suffix(".npz"))
+    typer.echo(f"wrote {stem.with_suffix('.csv')} and {stem.with_suffix('.npz')} "
+               f"({len(traj.steps)} steps, {len(traj.frame_steps)} frames, {traj.wall_seconds:.1f} s wall)", err=True)
+    if isinstance(error, KeyboardInterrupt):
+        typer.echo(f"interrupted at t = {traj.t[-1]:.4f} s; the files hold the run up to then", err=True)
+        raise typer.Exit(130)
+    if isinstance(error, StepError):
+        typer.echo(f"error: {error}; the files hold the run up to the last converged step", err=True)
+        raise typer.Exit(1)
+    return model, run, traj
+
+
+@app.command()
+def simulate(
+    out: Path = typer.Option(..., "--out", help="Output stem: writes OUT.csv (per step) and OUT.npz (+ spring frames)."),
+    t_end: float = typer.Option(20.0, "--t-end", help="End time [s]."),
+    dt: float = typer.Option(5e-4, "--dt", help="Time step [s]."),
+    rho_inf: float = typer.Option(0.5, "--rho-inf", help="Spectral radius at infinity, in [0, 1]."),
+    elements: Optional[int] = ElemOpt,
+    eccentricity: Optional[float] = EccOpt,
+    start: str = StartOpt,
+    displacement: float = typer.Option(0.0, "--displacement", help="Pull-down from equilibrium [mm] (--start equilibrium)."),
+    twist: float = typer.Option(0.0, "--twist", help="Turn from equilibrium [deg] (--start equilibrium)."),
+    fps: float = typer.Option(60.0, "--fps", help="Stored spring frames per simulated second."),
+    config: Optional[Path] = ConfigOpt,
+) -> None:
+    """Integrate the pendulum in time (generalized-alpha, index 3); default: the paper's 20 s run."""
+    st = run_settings(t_end, dt, rho_inf, start, displacement, twist, fps)
+    params = build_parameters(config, eccentricity, elements)
+    stem = output_stem(out)
+    run_to_files(params, st, stem)
+
+
+@app.command()
+def paper(
+    out: Path = typer.Option(..., "--out", help="Directory for fig3.png, fig3.csv and summary.json."),
+    t_end: float = typer.Option(20.0, "--t-end", help="End time [s] (the paper's: 20)."),
+    dt: float = typer.Option(5e-4, "--dt", help="Time step [s] (the paper's: 5e-4)."),
+    config: Optional[Path] = ConfigOpt,
+) -> None:
+    """Reproduce the paper's Fig. 3 with its inertia and with the model's own tuning."""
+    st = run_settings(t_end, dt, 0.5, "unloaded", 0.0, 0.0, 60.0)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        fail(f"--out {out}: cannot create the directory ({exc.strerror})")
+    if not os.access(out, os.W_OK):
+        fail(f"--out {out}: directory is not writable")
+    params = build_parameters(config, None, None)
+    from .paper import reproduce_fig3
+
+    try:
+        summary = reproduce_fig3(params, st, out)
+    except RuntimeError as exc:
+        fail(str(exc))
+    typer.echo(json.dumps(summary, indent=2))
 
 
 def main() -> None:

@@ -1,0 +1,99 @@
+"""The pendulum in time against conservation laws, the static equilibrium and the linearized model.
+
+Runs are shared (module fixtures); each is 2 s of the paper's violent release or a gentle swing.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from solver.analysis import fit_two_modes
+from solver.params import Parameters
+from solver.pendulum import Pendulum
+from solver.simulation import RunSettings, simulate
+
+
+@pytest.fixture(scope="module")
+def model():
+    return Pendulum()
+
+
+@pytest.fixture(scope="module")
+def paper_2s(model):
+    return simulate(model, RunSettings(t_end=2.0, dt=5e-4, rho_inf=0.5))
+
+
+@pytest.fixture(scope="module")
+def paper_2s_coarse(model):
+    return simulate(model, RunSettings(t_end=2.0, dt=1e-3, rho_inf=0.5))
+
+
+def gravity_work(traj):
+    Eg = traj.column("E_grav")
+    return Eg[0] - Eg.min()
+
+
+def test_no_dissipation_at_rho_inf_one_conserves_energy(model):
+    traj = simulate(model, RunSettings(t_end=2.0, dt=5e-4, rho_inf=1.0))
+    E = traj.column("E_total")
+    # the issue's bound: 0.5 % of the work gravity does (2.7 J as the bob falls 0.58 m)
+    assert np.abs(E - E[0]).max() < 5e-3 * gravity_work(traj)
+    assert traj.constraint_residual.max() < 1e-10
+
+
+def test_numerical_damping_never_adds_energy(paper_2s):
+    E = paper_2s.column("E_total")
+    work = gravity_work(paper_2s)
+    assert np.all(E <= E[0] + 1e-6 * work)          # never above the start (Newton tolerance ~1e-9 J)
+    assert E[-1] < E[0]
+    # the spring's high modes are damped, the pendulum's motion is not: little of the work is lost in 2 s
+    assert E[0] - E[-1] < 0.05 * work
+
+
+def test_every_step_converged_with_constraints_kept(paper_2s):
+    assert paper_2s.stats["steps"] == 4000
+    assert paper_2s.constraint_residual.max() < 1e-10
+    assert paper_2s.column("newton_iterations").max() <= 12
+
+
+def test_the_bob_falls_about_0_58_m_and_twists(paper_2s, model):
+    z = paper_2s.column("z")
+    assert 0.55 < z[0] - z.min() < 0.62
+    assert np.abs(paper_2s.column("alpha")).max() > 2.0       # several radians: the paper's run is violent
+
+
+def test_mean_height_is_the_static_equilibrium(paper_2s):
+    t, z = paper_2s.t, paper_2s.column("z")
+    # average over whole bounces: between the first and the last maximum of the height
+    inner = np.flatnonzero((z[1:-1] > z[:-2]) & (z[1:-1] >= z[2:])) + 1
+    inner = inner[t[inner] > 0.2]
+    a, b = inner[0], inner[-1]
+    mean = z[a:b].mean()
+    stretch = z[0] - paper_2s.z_equilibrium
+    # within 3 % of the static stretch (the stiffening spring shifts the mean a little)
+    assert abs(mean - paper_2s.z_equilibrium) < 0.03 * stretch
+
+
+def test_halving_dt_changes_the_trajectory_little(paper_2s, paper_2s_coarse):
+    fine, coarse = paper_2s, paper_2s_coarse
+    z_f, z_c = fine.column("z")[::2], coarse.column("z")
+    a_f, a_c = fine.column("alpha")[::2], coarse.column("alpha")
+    dz = np.abs(z_f - z_c).max()
+    da = np.abs(a_f - a_c).max()
+    # stated bound: 1 mm of height (0.2 % of the 0.58 m swing) and 0.05 rad of twist over 2 s
+    assert dz < 1e-3
+    assert da < 5e-2
+
+
+def test_small_swing_has_the_linearized_frequencies(paper_card):
+    card, model, eq = paper_card
+    traj = simulate(model, RunSettings(t_end=12.0, dt=2e-3, rho_inf=0.5, start="equilibrium", displacement=5e-3))
+    m, I = card.bob_mass_kg, card.bob_inertia_kgm2[2]
+    k, d, K = card.axial_stiffness_N_per_m, card.torsional_stiffness_Nm_per_rad, card.coupling_N
+    # normal modes of m z'' + k z + K th = 0, I th'' + d th + K z = 0
+    w2 = np.linalg.eigvals(np.linalg.solve(np.diag([m, I]), [[k, K], [K, d]]))
+    w_lin = np.sort(np.sqrt(w2.real))
+    w_fit, rms = fit_two_modes(traj.t, traj.column("z"), tuple(w_lin))
+    assert rms < 0.05 * np.ptp(traj.column("z"))              # two modes describe the swing
+    assert np.all(np.abs(w_fit / w_lin - 1) < 0.02), (w_fit, w_lin)

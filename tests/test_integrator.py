@@ -1,0 +1,127 @@
+"""Generalized-alpha on a textbook DAE: the rigid pendulum in Cartesian coordinates.
+
+q = (x, y), M = m I, h = (0, -m g), g(q) = (x^2 + y^2 - L^2) / (2 L) = 0. The reference is the
+angle ODE theta'' = -(g/L) sin theta, integrated to 1e-12 by an explicit Runge-Kutta method.
+"""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.integrate import solve_ivp
+
+from solver.integrator import GeneralizedAlpha, StepError, parameters
+
+
+class CartesianPendulum:
+    nla = 1
+    nq = 2
+
+    def __init__(self, m=1.0, L=1.0, grav=9.81):
+        self.m, self.L, self.grav = m, L, grav
+        self.length_coordinates = np.array([True, True])
+
+    def M(self, t, q):
+        return sp.identity(2, format="csr") * self.m
+
+    def Mu(self, t, q, a):
+        return self.m * a
+
+    def Mu_q(self, t, q, a):
+        return sp.csr_matrix((2, 2))
+
+    def h(self, t, q, u):
+        return np.array([0.0, -self.m * self.grav])
+
+    def h_q(self, t, q, u):
+        return sp.csr_matrix((2, 2))
+
+    h_u = h_q
+
+    def g(self, t, q):
+        return np.array([(q @ q - self.L**2) / (2 * self.L)])
+
+    def g_q(self, t, q):
+        return sp.csr_matrix(q[None, :] / self.L)
+
+    def W_la(self, t, q, la):
+        return q / self.L * la[0]
+
+    def W_la_q(self, t, q, la):
+        return sp.identity(2, format="csr") * (la[0] / self.L)
+
+
+THETA0, T_END = 1.0, 1.0
+
+
+def reference(t_end=T_END, grav=9.81, L=1.0):
+    sol = solve_ivp(lambda t, y: [y[1], -grav / L * np.sin(y[0])], (0, t_end), [THETA0, 0.0],
+                    method="DOP853", rtol=1e-12, atol=1e-12)
+    th = sol.y[0, -1]
+    return np.array([L * np.sin(th), -L * np.cos(th)])
+
+
+def integrate(dt, rho_inf=0.5, t_end=T_END):
+    dae = CartesianPendulum()
+    ig = GeneralizedAlpha(dae, dt, rho_inf, force_scale=9.81, length_scale=1.0, qtol=1e-14, rtol=1e-12, gtol=1e-13)
+    q0 = np.array([np.sin(THETA0), -np.cos(THETA0)])
+    s = ig.initial_state(0.0, q0, np.zeros(2))
+    states = [s] + list(ig.integrate(s, t_end))
+    return dae, states
+
+
+def test_parameters_from_rho_inf():
+    am, af, gamma, beta = parameters(0.5)
+    assert np.allclose([am, af, gamma, beta], [0.0, 1 / 3, 5 / 6, (4 / 3) ** 2 / 4])
+    am, af, gamma, beta = parameters(1.0)       # trapezoidal rule
+    assert np.allclose([am, af, gamma, beta], [0.5, 0.5, 0.5, 0.25])
+    with pytest.raises(ValueError, match="rho_inf"):
+        parameters(1.5)
+
+
+def test_consistent_initial_state():
+    dae, states = integrate(1e-2, t_end=1e-2)
+    s0 = states[0]
+    # at rest the rod force balances the weight's radial part: la = m g cos(theta0) L / L ... (sign: W la pulls)
+    tangential = np.array([np.cos(THETA0), np.sin(THETA0)])
+    assert abs(s0.udot @ tangential + 9.81 * np.sin(THETA0)) < 1e-12     # a_t = -g sin theta
+    assert abs(s0.udot @ s0.q) < 1e-12                                   # no radial acceleration at rest
+
+
+@pytest.mark.parametrize("rho_inf", [0.5, 0.9])
+def test_second_order_convergence_and_constraint(rho_inf):
+    ref = reference()
+    errors = []
+    for dt in (1e-2, 5e-3, 2.5e-3):
+        dae, states = integrate(dt, rho_inf)
+        assert abs(states[-1].t - T_END) < 1e-12
+        errors.append(np.linalg.norm(states[-1].q - ref))
+        assert max(abs(dae.g(0, s.q)[0]) for s in states) < 1e-12       # position constraint kept
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all((orders > 1.8) & (orders < 2.3)), orders
+
+
+def test_trapezoidal_limit_conserves_energy():
+    dae, states = integrate(1e-2, rho_inf=1.0, t_end=5.0)
+    E = np.array([0.5 * s.u @ s.u + 9.81 * s.q[1] for s in states])
+    work = 9.81 * (1 - np.cos(THETA0))              # gravity work from release to the bottom
+    # without numerical damping index-3 velocities carry a two-step oscillation (Arnold & Bruls):
+    # bounded, 0.3 % of the work here, and without drift over 2.5 periods
+    assert np.ptp(E) < 5e-3 * work
+    q = len(E) // 4
+    assert abs(E[-q:].mean() - E[:q].mean()) < 1e-3 * work
+    dae, states = integrate(1e-2, rho_inf=0.0, t_end=5.0)
+    E = np.array([0.5 * s.u @ s.u + 9.81 * s.q[1] for s in states])
+    assert np.all(E <= E[0] + 1e-12) and E[-1] < E[0] - 1e-3 * work   # dissipative: never above the start
+
+
+def test_failed_step_names_time_residual_and_step():
+    dae = CartesianPendulum()
+    ig = GeneralizedAlpha(dae, 1e-2, 0.5, max_iter=1, qtol=1e-30, rtol=1e-30, gtol=1e-30)
+    s = ig.initial_state(0.0, np.array([np.sin(THETA0), -np.cos(THETA0)]), np.zeros(2))
+    with pytest.raises(StepError, match=r"t = 0\.01 s \(dt = 0\.01 s\).*residual"):
+        ig.step(s)
+
+
+def test_bad_step_size():
+    with pytest.raises(ValueError, match="dt"):
+        GeneralizedAlpha(CartesianPendulum(), 0.0)

@@ -1,0 +1,122 @@
+"""``wilberviz paper``: the paper's Fig. 3 with its inertia and with the model's own tuning."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from solver.analysis import beat_summary
+from solver.bob import mass_properties
+from solver.params import Parameters
+from solver.pendulum import model_card
+from solver.simulation import Run, RunSettings, collect
+
+from .progress import Progress
+
+
+def _run(params: Parameters, st: RunSettings, label: str):
+    from solver.pendulum import Pendulum
+
+    model = Pendulum(params)
+    run = Run(model, st)
+    bar = Progress(st.t_end, st.steps, label)
+    traj, error = collect(run, progress=bar)
+    bar.close()
+    if error is not None:
+        raise RuntimeError(f"{label}: {error}")
+    return model, run, traj
+
+
+def _summary(traj, run, card, I_zz: float) -> dict:
+    t = traj.t
+    z, alpha = traj.column("z"), traj.column("alpha")
+    vz = np.gradient(z, t)
+    wz = np.gradient(alpha, t)
+    eq = run.equilibrium.q[run.model.bob.my_qDOF]
+    carrier = 1.0 / card.vertical_frequency_hz
+    s = beat_summary(t, z, alpha, vz, wz, eq[2], eq[3], card.bob_mass_kg, I_zz,
+                     card.axial_stiffness_N_per_m, card.torsional_stiffness_Nm_per_rad, carrier)
+    return s.to_json()
+
+
+def reproduce_fig3(params: Parameters, st: RunSettings, out: Path) -> dict:
+    card, _, _ = model_card(params)
+    runs = {"paper": params}
+    if card.tuning_eccentricity_mm is not None:
+        runs["tuned"] = params.with_values(bob={"eccentricity": card.tuning_eccentricity_mm * 1e-3})
+    else:
+        print("the model's tuning inertia is out of the nuts' reach: only the paper's run", file=sys.stderr)
+    results = {}
+    for name, p in runs.items():
+        model, run, traj = _run(p, st, f"{name} run (e = {p.bob.eccentricity * 1e3:.3f} mm)")
+        I_zz = mass_properties(p.bob).Theta[2, 2]
+        results[name] = dict(traj=traj, summary=_summary(traj, run, card, I_zz), I_zz=I_zz,
+                             e_mm=p.bob.eccentricity * 1e3, wall_s=traj.wall_seconds, stats=traj.stats)
+    _write_csv(results, out / "fig3.csv")
+    _plot(results, out / "fig3.png")
+    summary = {
+        "model": {k: v for k, v in card.to_json().items()},
+        "runs": {name: dict(eccentricity_mm=r["e_mm"], inertia_zz_kgm2=r["I_zz"], wall_seconds=r["wall_s"],
+                            solver=r["stats"], **r["summary"]) for name, r in results.items()},
+        "settings": dict(t_end=st.t_end, dt=st.dt, rho_inf=st.rho_inf, start=st.start),
+        "definitions": {
+            "deflection": "bob centre-of-mass height minus its unloaded height [m]",
+            "beat_period_s": "mean spacing of the bouncing envelope's maxima: the exchange period 2 pi/(w+ - w-)",
+            "phase_shift_pi": "lag of the twisting envelope's maxima behind the bouncing envelope's, over the "
+                              "exchange period, in units of pi (0.5 = the paper's pi/2)",
+            "energy_fraction_to_twist": "max over t of E_twist / (E_bounce + E_twist), uncoupled oscillator energies",
+        },
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _write_csv(results: dict, path: Path) -> None:
+    cols, names = [], []
+    for name, r in results.items():
+        tr = r["traj"]
+        every = max(1, int(round(1e-3 / tr.settings.dt)))
+        t = tr.t[::every]
+        if not cols:
+            cols.append(t)
+            names.append("t")
+        cols.append(tr.column("z")[::every] - tr.column("z")[0])
+        cols.append(tr.column("alpha")[::every])
+        names += [f"deflection_{name}_m", f"alpha_{name}_rad"]
+    n = min(len(c) for c in cols)
+    np.savetxt(path, np.column_stack([c[:n] for c in cols]), delimiter=",", header=",".join(names), comments="",
+               fmt="%.6e")
+
+
+def _plot(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 15})
+    fig, axes = plt.subplots(len(results), 1, figsize=(13, 4.6 * len(results)), squeeze=False)
+    for ax, (name, r) in zip(axes[:, 0], results.items()):
+        tr = r["traj"]
+        t = tr.t
+        ax.plot(t, (tr.column("z") - tr.column("z")[0]) * 1e3, color="tab:blue", lw=1.2)
+        ax.set_ylabel("deflection [mm]", color="tab:blue")
+        ax.tick_params(axis="y", colors="tab:blue")
+        ax2 = ax.twinx()
+        ax2.plot(t, tr.column("alpha"), color="tab:red", lw=1.2)
+        ax2.set_ylabel("first Cardan angle [rad]", color="tab:red")
+        ax2.tick_params(axis="y", colors="tab:red")
+        s = r["summary"]
+        ph = s["phase_shift_pi"]
+        bp = s["beat_period_s"]
+        ax.set_title(f"{name}: e = {r['e_mm']:.2f} mm, I_zz = {r['I_zz']:.4e} kg m^2 - beat period "
+                     f"{bp:.2f} s, phase {ph:.2f} pi, {100 * s['energy_fraction_to_twist']:.0f} % to twist"
+                     if bp and ph is not None else f"{name}: e = {r['e_mm']:.2f} mm", fontsize=14)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
