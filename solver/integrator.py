@@ -94,7 +94,7 @@ class GeneralizedAlpha:
 
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
                  rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.5,
-                 anderson: int = 4, background: bool = False, qtol: float = 1e-8):
+                 anderson: int = 4, background: bool = False, qtol: float = 1e-8, predictor: str = "linear"):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is out of range: must be > 0")
         self.dae = dae
@@ -111,6 +111,10 @@ class GeneralizedAlpha:
         self._pending = None
         self.anderson = anderson
         self.qtol = qtol
+        if predictor not in ("constant", "linear"):
+            raise ValueError(f"predictor = {predictor!r}: must be 'constant' or 'linear'")
+        self.predictor = predictor
+        self._prev = None
         self._corotate = hasattr(dae, "corotation")
         self.background = background
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="factorize") if background else None
@@ -220,6 +224,7 @@ class GeneralizedAlpha:
                 self._factorize(t, *self._kinematics(s, s.udot)[1:], s.udot, s.la)
             result, fr, gr = self._newton(s, t, fresh=retry, full=retry)
             if result is not None:
+                self._prev = (result.t, np.concatenate((s.udot, s.la)))   # for the next predictor
                 return result
         self._lu = None
         finite = np.isfinite(fr) and np.isfinite(gr)
@@ -227,9 +232,17 @@ class GeneralizedAlpha:
                         f"Newton did not converge in {self.max_iter} + {2 * self.max_iter} iterations" if finite
                         else "NaN in the residual")
 
+    def _predict(self, s: State) -> np.ndarray:
+        """Start of the iteration: (v', la) of the last step, or extrapolated linearly from the last two."""
+        x = np.concatenate((s.udot, s.la))
+        prev = self._prev
+        if self.predictor == "linear" and prev is not None and prev[0] == s.t:
+            x = 2.0 * x - prev[1]
+        return x
+
     def _newton(self, s: State, t: float, fresh: bool, full: bool = False):
         nq = self.dae.nq
-        x = np.concatenate((s.udot, s.la))
+        x = self._predict(s) if not full else np.concatenate((s.udot, s.la))
         dF, dG = [], []
         f_prev = gx_prev = P = None
         prev = np.inf

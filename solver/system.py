@@ -148,6 +148,7 @@ class System:
                 if p.length_coordinates is not None:
                     lengths[p.my_qDOF] = p.length_coordinates
         self.length_coordinates = lengths
+
         self.load = 1.0
         self._asm = defaultdict(lambda: None)
         self._kkt_rows: dict = {}

@@ -211,8 +211,78 @@ def paper(
     typer.echo(json.dumps(summary, indent=2))
 
 
+@app.command()
+def record(
+    out: Path = typer.Option(..., "--out", help="The .rrd file to write."),
+    t_end: float = typer.Option(20.0, "--t-end", help="End time [s]."),
+    dt: float = typer.Option(5e-4, "--dt", help="Time step [s]."),
+    rho_inf: float = typer.Option(0.5, "--rho-inf", help="Spectral radius at infinity, in [0, 1]."),
+    elements: Optional[int] = ElemOpt,
+    eccentricity: Optional[float] = EccOpt,
+    start: str = StartOpt,
+    displacement: float = typer.Option(0.0, "--displacement", help="Pull-down from equilibrium [mm] (--start equilibrium)."),
+    twist: float = typer.Option(0.0, "--twist", help="Turn from equilibrium [deg] (--start equilibrium)."),
+    fps: float = typer.Option(60.0, "--fps", help="Logged frames per simulated second."),
+    config: Optional[Path] = ConfigOpt,
+) -> None:
+    """Simulate and log the run to a Rerun .rrd file (no viewer); Ctrl-C keeps what was recorded."""
+    from .record import check_output
+
+    problem = check_output(out)
+    if problem:
+        fail(problem)
+    st = run_settings(t_end, dt, rho_inf, start, displacement, twist, fps)
+    params = build_parameters(config, eccentricity, elements)
+    from solver.integrator import StepError
+    from solver.pendulum import Pendulum
+    from solver.simulation import Run, SimulationError, collect
+
+    from .progress import Progress
+    from .record import RrdLogger
+
+    model = Pendulum(params)
+    try:
+        run = Run(model, st)
+    except SimulationError as exc:
+        fail(str(exc))
+    eq = run.equilibrium.q[model.bob.my_qDOF]
+    logger = RrdLogger(out, model, st, z_equilibrium=eq[2], alpha_equilibrium=eq[3])
+    bar = Progress(st.t_end, st.steps, "recording")
+    try:
+        traj, error = collect(run, progress=bar, on_frame=logger)
+    finally:
+        logger.close()
+    bar.close()
+    size = out.stat().st_size / 1e6
+    typer.echo(f"wrote {out} ({logger.frames} frames, {size:.1f} MB); replay: wilberviz replay {out}", err=True)
+    if isinstance(error, KeyboardInterrupt):
+        typer.echo(f"interrupted at t = {traj.t[-1]:.4f} s; {out} holds the run up to then", err=True)
+        raise typer.Exit(130)
+    if isinstance(error, StepError):
+        typer.echo(f"error: {error}; {out} holds the run up to the last converged step", err=True)
+        raise typer.Exit(1)
+
+
+@app.command()
+def replay(
+    path: Path = typer.Argument(..., help="A .rrd file written by wilberviz record."),
+    web: bool = typer.Option(False, "--web", help="Serve Rerun's web viewer on loopback instead of the native one."),
+    port: int = typer.Option(9090, "--port", help="Web viewer port (with --web)."),
+) -> None:
+    """Open a recording in the Rerun viewer."""
+    if not path.is_file():
+        fail(f"{path}: no such file")
+    from .record import replay as _replay
+
+    raise typer.Exit(_replay(path, web, port))
+
+
 def main() -> None:
-    app()
+    try:
+        app()
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,87 @@
+"""Geometry for viewers: the bob's mesh (trimesh), the clamp block, and the spring's centreline.
+
+The bob's parts come from :func:`solver.bob.solids` (the same geometry its mass properties use), in
+its body frame (origin at the centre of mass, axis 3 the cylinder axis).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from solver.bob import solids
+from solver.params import Bob
+
+_AXIS_ROT = {0: trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]),
+             1: trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]),
+             2: np.eye(4)}
+
+COLORS = {"cylinder": (176, 180, 188), "screw": (120, 120, 128), "nut": (212, 160, 40), "stripe": (220, 40, 40)}
+
+
+def bob_parts(bob: Bob, sections: int = 48, stripe: bool = True) -> list[tuple[str, trimesh.Trimesh]]:
+    """(kind, mesh) for the cylinder, screws and nuts (and a painted stripe that shows the twist)."""
+    out = []
+    for s in solids(bob):
+        if s.r_in > 0:
+            m = trimesh.creation.annulus(r_min=s.r_in, r_max=s.r_out, height=s.length, sections=sections)
+        else:
+            m = trimesh.creation.cylinder(radius=s.r_out, height=s.length, sections=sections)
+        m.apply_transform(_AXIS_ROT[s.axis])
+        m.apply_translation(s.centre)
+        out.append((s.kind, m))
+    if stripe:
+        # a thin vertical band on the mantle at +x: it turns with the bob, visible from the back of a hall
+        w = 0.35 * bob.cylinder_radius
+        band = trimesh.creation.box(extents=(0.002, w, bob.cylinder_height * 1.001))
+        band.apply_translation((bob.cylinder_radius, 0.0, 0.0))
+        out.append(("stripe", band))
+    return out
+
+
+def bob_mesh(bob: Bob, sections: int = 48) -> trimesh.Trimesh:
+    """All parts in one mesh with per-vertex colours."""
+    meshes = []
+    for kind, m in bob_parts(bob, sections):
+        m.visual.vertex_colors = np.r_[COLORS[kind], 255]
+        meshes.append(m)
+    return trimesh.util.concatenate(meshes)
+
+
+def centreline(mesh, spring: np.ndarray, per_element: int = 8) -> np.ndarray:
+    """Points (n, 3) on the spring's centreline from its control points (nbasis, 12)."""
+    xi = np.linspace(0.0, 1.0, mesh.elements * per_element + 1)
+    return mesh.evaluate(spring[:, 0:3], xi)
+
+
+class SpringSampler:
+    """Centreline and directors at fixed xi, from control points by one matrix product (basis built once)."""
+
+    def __init__(self, mesh, per_element: int = 8):
+        from solver.bspline import basis
+
+        self.xi = np.linspace(0.0, 1.0, mesh.elements * per_element + 1)
+        self.B = basis(mesh.knots, mesh.degree, self.xi)
+
+    def __call__(self, spring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        vals = self.B @ spring
+        return vals[:, 0:3], vals[:, 3:12].reshape(-1, 3, 3)   # r (n, 3) and d[:, i, :] = d_i
+
+
+def quaternion_xyzw(alpha: float, beta: float, gamma: float) -> np.ndarray:
+    """The bob's orientation A_IK = R_z(alpha) R_x(beta) R_y(gamma) as a unit quaternion (x, y, z, w)."""
+    def q(axis, ang):
+        v = np.zeros(4)
+        v[axis] = np.sin(ang / 2)
+        v[3] = np.cos(ang / 2)
+        return v
+
+    def mul(a, b):
+        ax, ay, az, aw = a
+        bx, by, bz, bw = b
+        return np.array([aw * bx + ax * bw + ay * bz - az * by,
+                         aw * by - ax * bz + ay * bw + az * bx,
+                         aw * bz + ax * by - ay * bx + az * bw,
+                         aw * bw - ax * bx - ay * by - az * bz])
+
+    return mul(mul(q(2, alpha), q(0, beta)), q(1, gamma))
