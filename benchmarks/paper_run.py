@@ -36,7 +36,7 @@ def main():
         prof.disable()
     wall = traj.wall_seconds
     s = traj.stats
-    steps = s["steps"]
+    steps = len(traj.steps) - 1
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"run                      {args.elements} elements, dt {args.dt:g} s, T {args.t_end:g} s, rho_inf 0.5")
     print(f"completed                {'yes' if error is None else f'NO: {error}'} ({steps} steps to t = {traj.t[-1]:.4f} s)")
@@ -46,6 +46,7 @@ def main():
     print(f"real-time factor         {traj.t[-1] / wall:.3f} (simulated s per wall s)")
     print(f"Newton iterations/step   {s['newton_iterations'] / max(steps, 1):.2f}")
     print(f"factorizations           {s['factorizations']} (one per {steps / max(s['factorizations'], 1):.0f} steps)")
+    print(f"split steps              {s['substeps'] // 2} half steps pairs (a step whose Newton failed, redone as two halves)")
     print(f"max constraint residual  {traj.constraint_residual.max():.2e}")
     print(f"peak RSS                 {rss:.0f} MB")
     E = traj.column("E_total")

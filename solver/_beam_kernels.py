@@ -21,19 +21,28 @@ PAIRS = np.array([[0, 0], [1, 1], [2, 2], [0, 1], [0, 2], [1, 2]], dtype=np.int6
 
 
 @nb.njit(cache=True, inline="always")
+def _fill_point_fields(q, dofs, Ng, dNg, nn, rp, d, dp):
+    """r', d_i, d_i' at one Gauss point into rp, d, dp, from the coordinates q[dofs] of an element."""
+    rp[:] = 0.0
+    d[:, :] = 0.0
+    dp[:, :] = 0.0
+    for a in range(nn):
+        o = dofs[12 * a]
+        for x in range(3):
+            rp[x] += dNg[a] * q[o + x]
+            for i in range(3):
+                v = q[o + 3 + 3 * i + x]
+                d[i, x] += Ng[a] * v
+                dp[i, x] += dNg[a] * v
+
+
+@nb.njit(cache=True, inline="always")
 def _point_fields(qe, Ng, dNg, nn):
-    """r', d_i, d_i' at one Gauss point from the element's control points."""
+    """r', d_i, d_i' at one Gauss point from the element's control points qe (contiguous)."""
     rp = np.zeros(3)
     d = np.zeros((3, 3))
     dp = np.zeros((3, 3))
-    for a in range(nn):
-        o = 12 * a
-        for x in range(3):
-            rp[x] += dNg[a] * qe[o + x]
-            for i in range(3):
-                v = qe[o + 3 + 3 * i + x]
-                d[i, x] += Ng[a] * v
-                dp[i, x] += dNg[a] * v
+    _fill_point_fields(qe, np.arange(0, 12 * nn, 1), Ng, dNg, nn, rp, d, dp)
     return rp, d, dp
 
 
@@ -110,17 +119,7 @@ def internal_forces(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, nq):
                 continue
             Ng, dNg = N[e, g], dN[e, g]
             Jg = J[e, g]
-            rp[:] = 0.0
-            d[:, :] = 0.0
-            dp[:, :] = 0.0
-            for a in range(nn):
-                o = eldof[e, 12 * a]
-                for x in range(3):
-                    rp[x] += dNg[a] * q[o + x]
-                    for i in range(3):
-                        v = q[o + 3 + 3 * i + x]
-                        d[i, x] += Ng[a] * v
-                        dp[i, x] += dNg[a] * v
+            _fill_point_fields(q, eldof[e], Ng, dNg, nn, rp, d, dp)
             pg[:, :] = 0.0
             for i in range(3):
                 if kG[e, g, i] != 0.0:

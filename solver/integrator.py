@@ -79,6 +79,7 @@ class Stats:
     iterations: int = 0
     factorizations: int = 0
     jacobians: int = 0
+    substeps: int = 0      # half (quarter, ...) steps taken where a full step failed
 
 
 class GeneralizedAlpha:
@@ -94,7 +95,8 @@ class GeneralizedAlpha:
 
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
                  rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.5,
-                 anderson: int = 4, background: bool = False, qtol: float = 1e-8, predictor: str = "linear"):
+                 anderson: int = 4, background: bool = False, qtol: float = 1e-8, predictor: str = "linear",
+                 max_halvings: int = 3):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is out of range: must be > 0")
         self.dae = dae
@@ -115,6 +117,9 @@ class GeneralizedAlpha:
             raise ValueError(f"predictor = {predictor!r}: must be 'constant' or 'linear'")
         self.predictor = predictor
         self._prev = None
+        self.max_halvings = max_halvings
+        self._depth = 0
+        self._half = None
         self._corotate = hasattr(dae, "corotation")
         self.background = background
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="factorize") if background else None
@@ -184,7 +189,11 @@ class GeneralizedAlpha:
         self.stats.jacobians += 1
         self.stats.factorizations += 1
         if wait or self._pool is None:
-            self._lu = (spla.splu(J, permc_spec="COLAMD"), q.copy())
+            try:
+                self._lu = (spla.splu(J, permc_spec="COLAMD"), q.copy())
+            except RuntimeError as exc:             # SuperLU: "Factor is exactly singular"
+                self._lu = None
+                raise StepError(t, np.inf, self.dt, f"the iteration matrix is singular ({exc})") from None
             self._pending = None
         else:
             self._pending = (self._pool.submit(spla.splu, J, permc_spec="COLAMD"), q.copy())
@@ -209,7 +218,42 @@ class GeneralizedAlpha:
         return P.apply(lu.solve(P.apply(rhs, transpose=True))), P
 
     def step(self, s: State) -> State:
-        """One step from ``s``; raises :class:`StepError` if Newton fails.
+        """One step of size dt from ``s``. A step whose Newton iteration fails is split into two
+        halves (recursively, down to dt / 2**max_halvings), which then must converge; otherwise
+        :class:`StepError` is raised. The states returned always lie on the dt grid."""
+        try:
+            return self._step(s)
+        except StepError as exc:
+            if self._depth >= self.max_halvings:
+                raise
+            error = exc
+        half = self._half_integrator()
+        try:
+            s_end = half.step(half.step(s))
+        except StepError:
+            raise error from None            # report the step of the caller's grid
+        self.stats.substeps += 2
+        return s_end
+
+    def _half_integrator(self) -> "GeneralizedAlpha":
+        if self._half is None:
+            h = GeneralizedAlpha.__new__(GeneralizedAlpha)
+            h.__dict__.update({k: v for k, v in self.__dict__.items() if k not in ("_lu", "_pending", "_half")})
+            h.dt = self.dt / 2
+            f = (1 - self.af) / (1 - self.am)
+            h.beta_p = h.dt**2 * self.beta * f
+            h.gamma_p = h.dt * self.gamma * f
+            h._aa_weight = self._aa_weight * (h.beta_p / self.beta_p)
+            h._lu = h._pending = h._half = None
+            h._pool = None
+            h._prev = None
+            h._depth = self._depth + 1
+            h.stats = self.stats
+            self._half = h
+        return self._half
+
+    def _step(self, s: State) -> State:
+        """One step of exactly dt from ``s``; raises :class:`StepError` if Newton fails.
 
         Simplified Newton with Anderson acceleration (memory ``anderson``): the factorization is reused
         across iterations and steps while the scaled error contracts by ``contraction`` per iteration;
@@ -218,11 +262,17 @@ class GeneralizedAlpha:
         matrix refreshed whenever the contraction stalls (Newton proper).
         """
         t = s.t + self.dt
+        fr = gr = np.nan
         for retry in (False, True):
-            if retry or self._lu is None:
-                self._swap_in(block=True)
-                self._factorize(t, *self._kinematics(s, s.udot)[1:], s.udot, s.la)
-            result, fr, gr = self._newton(s, t, fresh=retry, full=retry)
+            try:
+                if retry or self._lu is None:
+                    self._swap_in(block=True)
+                    self._factorize(t, *self._kinematics(s, s.udot)[1:], s.udot, s.la)
+                result, fr, gr = self._newton(s, t, fresh=retry, full=retry)
+            except StepError:
+                if retry:
+                    raise
+                continue
             if result is not None:
                 self._prev = (result.t, np.concatenate((s.udot, s.la)))   # for the next predictor
                 return result

@@ -199,7 +199,8 @@ def collect(run: Run, progress: Callable[[float, int], None] | None = None,
     nb = run.model.beam.nnodes
     traj = Trajectory(settings, rows[:k + 1], resid[:k + 1], np.array(fsteps, dtype=int),
                       np.array(fspring).reshape(-1, nb, 12), run.z_equilibrium, time.perf_counter() - t0,
-                      dict(steps=st.steps, newton_iterations=st.iterations, factorizations=st.factorizations))
+                      dict(steps=st.steps, newton_iterations=st.iterations, factorizations=st.factorizations,
+                           substeps=st.substeps))
     return traj, error
 
 

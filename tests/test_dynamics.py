@@ -55,7 +55,7 @@ def test_numerical_damping_never_adds_energy(paper_2s):
 
 
 def test_every_step_converged_with_constraints_kept(paper_2s):
-    assert paper_2s.stats["steps"] == 4000
+    assert len(paper_2s.steps) == 4001 and paper_2s.t[-1] == pytest.approx(2.0)
     assert paper_2s.constraint_residual.max() < 1e-10
     assert paper_2s.column("newton_iterations").max() <= 12
 

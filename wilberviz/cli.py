@@ -99,6 +99,11 @@ def info(
 
 
 StartOpt = typer.Option("unloaded", "--start", help="unloaded (the paper's release) or equilibrium.")
+TEndOpt = typer.Option(20.0, "--t-end", help="End time [s].")
+DtOpt = typer.Option(5e-4, "--dt", help="Time step [s].")
+RhoOpt = typer.Option(0.5, "--rho-inf", help="Spectral radius at infinity, in [0, 1].")
+DispOpt = typer.Option(0.0, "--displacement", help="Pull-down from equilibrium [mm] (--start equilibrium).")
+TwistOpt = typer.Option(0.0, "--twist", help="Turn from equilibrium [deg] (--start equilibrium).")
 
 
 def run_settings(t_end, dt, rho_inf, start, displacement_mm, twist_deg, fps=60.0):
@@ -138,7 +143,6 @@ def output_stem(out: Path) -> Path:
 
 def run_to_files(params, st, stem: Path, label: str = "simulating"):
     """Simulate with a progress bar and write STEM.csv and STEM.npz (also after Ctrl-C or a failed step)."""
-    from solver.integrator import StepError
     from solver.pendulum import Pendulum
     from solver.simulation import Run, SimulationError, collect
 
@@ -156,26 +160,33 @@ def run_to_files(params, st, stem: Path, label: str = "simulating"):
     traj.write_npz(stem.with_suffix(".npz"))
     typer.echo(f"wrote {stem.with_suffix('.csv')} and {stem.with_suffix('.npz')} "
                f"({len(traj.steps)} steps, {len(traj.frame_steps)} frames, {traj.wall_seconds:.1f} s wall)", err=True)
+    end_of_run(traj, error, "the files hold")
+    return model, run, traj
+
+
+def end_of_run(traj, error, holder: str) -> None:
+    """Exit 130 after Ctrl-C, 1 after a failed step (saying what the output holds), else return."""
+    from solver.integrator import StepError
+
     if isinstance(error, KeyboardInterrupt):
-        typer.echo(f"interrupted at t = {traj.t[-1]:.4f} s; the files hold the run up to then", err=True)
+        typer.echo(f"interrupted at t = {traj.t[-1]:.4f} s; {holder} the run up to then", err=True)
         raise typer.Exit(130)
     if isinstance(error, StepError):
-        typer.echo(f"error: {error}; the files hold the run up to the last converged step", err=True)
+        typer.echo(f"error: {error}; {holder} the run up to the last converged step", err=True)
         raise typer.Exit(1)
-    return model, run, traj
 
 
 @app.command()
 def simulate(
     out: Path = typer.Option(..., "--out", help="Output stem: writes OUT.csv (per step) and OUT.npz (+ spring frames)."),
-    t_end: float = typer.Option(20.0, "--t-end", help="End time [s]."),
-    dt: float = typer.Option(5e-4, "--dt", help="Time step [s]."),
-    rho_inf: float = typer.Option(0.5, "--rho-inf", help="Spectral radius at infinity, in [0, 1]."),
+    t_end: float = TEndOpt,
+    dt: float = DtOpt,
+    rho_inf: float = RhoOpt,
     elements: Optional[int] = ElemOpt,
     eccentricity: Optional[float] = EccOpt,
     start: str = StartOpt,
-    displacement: float = typer.Option(0.0, "--displacement", help="Pull-down from equilibrium [mm] (--start equilibrium)."),
-    twist: float = typer.Option(0.0, "--twist", help="Turn from equilibrium [deg] (--start equilibrium)."),
+    displacement: float = DispOpt,
+    twist: float = TwistOpt,
     fps: float = typer.Option(60.0, "--fps", help="Stored spring frames per simulated second."),
     config: Optional[Path] = ConfigOpt,
 ) -> None:
@@ -214,14 +225,14 @@ def paper(
 @app.command()
 def record(
     out: Path = typer.Option(..., "--out", help="The .rrd file to write."),
-    t_end: float = typer.Option(20.0, "--t-end", help="End time [s]."),
-    dt: float = typer.Option(5e-4, "--dt", help="Time step [s]."),
-    rho_inf: float = typer.Option(0.5, "--rho-inf", help="Spectral radius at infinity, in [0, 1]."),
+    t_end: float = TEndOpt,
+    dt: float = DtOpt,
+    rho_inf: float = RhoOpt,
     elements: Optional[int] = ElemOpt,
     eccentricity: Optional[float] = EccOpt,
     start: str = StartOpt,
-    displacement: float = typer.Option(0.0, "--displacement", help="Pull-down from equilibrium [mm] (--start equilibrium)."),
-    twist: float = typer.Option(0.0, "--twist", help="Turn from equilibrium [deg] (--start equilibrium)."),
+    displacement: float = DispOpt,
+    twist: float = TwistOpt,
     fps: float = typer.Option(60.0, "--fps", help="Logged frames per simulated second."),
     config: Optional[Path] = ConfigOpt,
 ) -> None:
@@ -233,7 +244,6 @@ def record(
         fail(problem)
     st = run_settings(t_end, dt, rho_inf, start, displacement, twist, fps)
     params = build_parameters(config, eccentricity, elements)
-    from solver.integrator import StepError
     from solver.pendulum import Pendulum
     from solver.simulation import Run, SimulationError, collect
 
@@ -255,12 +265,7 @@ def record(
     bar.close()
     size = out.stat().st_size / 1e6
     typer.echo(f"wrote {out} ({logger.frames} frames, {size:.1f} MB); replay: wilberviz replay {out}", err=True)
-    if isinstance(error, KeyboardInterrupt):
-        typer.echo(f"interrupted at t = {traj.t[-1]:.4f} s; {out} holds the run up to then", err=True)
-        raise typer.Exit(130)
-    if isinstance(error, StepError):
-        typer.echo(f"error: {error}; {out} holds the run up to the last converged step", err=True)
-        raise typer.Exit(1)
+    end_of_run(traj, error, f"{out} holds")
 
 
 @app.command()
