@@ -105,6 +105,7 @@ class GeneralizedAlpha:
         self.am, self.af, self.gamma, self.beta = parameters(rho_inf)
         self.rtol, self.gtol, self.max_iter, self.contraction = rtol, gtol, max_iter, contraction
         self.force_scale = force_scale
+        self.length_scale = length_scale
         lengths = getattr(dae, "length_coordinates", None)
         lengths = np.ones(dae.nq, bool) if lengths is None else np.asarray(lengths, bool)
         self.row_scale = np.where(lengths, 1.0, 1.0 / length_scale) / force_scale
@@ -328,6 +329,8 @@ class GeneralizedAlpha:
             else:
                 x_new = gx
             step = float(np.abs((x_new - x) * self._aa_weight).max())
+            if not np.isfinite(step) or step > self.length_scale:
+                return None, fr, gr         # an increment as large as the model itself: diverging
             f_prev, gx_prev = f, gx
             x = x_new
             if step <= self.qtol:
