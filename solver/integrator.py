@@ -124,14 +124,19 @@ class GeneralizedAlpha:
         self._corotate = hasattr(dae, "corotation")
         self.background = background
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="factorize") if background else None
-        # Anderson's least squares in consistent units: increments as positions (m) via beta'
-        wq = np.where(lengths, 1.0, length_scale)
-        self._aa_weight = None
+        self._coord_scale = np.where(lengths, 1.0, length_scale)
+        self._set_step(self.dt)
+
+    def _set_step(self, dt: float) -> None:
+        """beta', gamma' and the weights that measure increments as displacements [m]: beta' times
+        accelerations (dimensionless coordinates times the length scale) and beta' la / m, with the
+        mass m = force_scale / g."""
+        self.dt = dt
         f = (1 - self.af) / (1 - self.am)
-        self.beta_p = self.dt**2 * self.beta * f
-        self.gamma_p = self.dt * self.gamma * f
-        mass_scale = force_scale / 9.81
-        self._aa_weight = np.r_[self.beta_p * wq, np.full(dae.nla, self.beta_p / mass_scale)]
+        self.beta_p = dt**2 * self.beta * f
+        self.gamma_p = dt * self.gamma * f
+        mass_scale = self.force_scale / 9.81
+        self._aa_weight = np.r_[self.beta_p * self._coord_scale, np.full(self.dae.nla, self.beta_p / mass_scale)]
 
     # -- initial state ----------------------------------------------------------------------------
     def initial_state(self, t0: float, q0: np.ndarray, u0: np.ndarray) -> State:
@@ -240,11 +245,7 @@ class GeneralizedAlpha:
         if self._half is None:
             h = GeneralizedAlpha.__new__(GeneralizedAlpha)
             h.__dict__.update({k: v for k, v in self.__dict__.items() if k not in ("_lu", "_pending", "_half")})
-            h.dt = self.dt / 2
-            f = (1 - self.af) / (1 - self.am)
-            h.beta_p = h.dt**2 * self.beta * f
-            h.gamma_p = h.dt * self.gamma * f
-            h._aa_weight = self._aa_weight * (h.beta_p / self.beta_p)
+            h._set_step(self.dt / 2)
             h._lu = h._pending = h._half = None
             h._pool = None
             h._prev = None

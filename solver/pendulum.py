@@ -55,9 +55,6 @@ class Pendulum:
         self.length_scale = sp_.coil_radius
 
     # -- helpers ---------------------------------------------------------------------------------
-    def bob_state(self, q: np.ndarray, system: System | None = None) -> np.ndarray:
-        return q[self.bob.my_qDOF]
-
     def solver(self, system: System | None = None, **kw) -> StaticSolver:
         return StaticSolver(system or self.system, self.force_scale, self.length_scale, **kw)
 

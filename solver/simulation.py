@@ -16,8 +16,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from .integrator import GeneralizedAlpha, State, StepError
-from .pendulum import ALPHA, Z, Pendulum
-from .rigid_body import angles_from_matrix
+from .pendulum import Z, Pendulum
 from .statics import ConvergenceError
 
 START_MODES = ("unloaded", "equilibrium")
@@ -134,7 +133,7 @@ class Run:
                                            force_scale=model.force_scale, length_scale=model.length_scale)
         self.state0 = self.integrator.initial_state(0.0, q0, np.zeros(system.nq))
 
-    def record(self, s: State, alpha_prev: float | None) -> tuple[np.ndarray, dict]:
+    def record(self, s: State) -> tuple[np.ndarray, dict]:
         """The step row (STEP_COLUMNS) of state ``s``."""
         model = self.model
         qb = s.q[model.bob.my_qDOF]
@@ -154,7 +153,7 @@ class Run:
                 if stop is not None and stop():
                     return
                 s = self.integrator.step(s)
-            row, E = self.record(s, None)
+            row, E = self.record(s)
             frame = None
             if n % every == 0:
                 frame = Frame(n, s.t, row[1:7].copy(), s.q[beam].reshape(-1, 12).copy(), E, s.iterations,

@@ -3,13 +3,11 @@
 Runs are shared (module fixtures); each is 2 s of the paper's violent release or a gentle swing.
 """
 
-import math
 
 import numpy as np
 import pytest
 
 from solver.analysis import fit_two_modes
-from solver.params import Parameters
 from solver.pendulum import Pendulum
 from solver.simulation import RunSettings, simulate
 
@@ -67,7 +65,7 @@ def test_the_bob_falls_about_0_58_m_and_twists(paper_2s, model):
 
 
 def test_mean_height_is_the_static_equilibrium(paper_2s):
-    t, z = paper_2s.t, paper_2s.column("z")
+    z = paper_2s.column("z")
     # average over whole bounces: between the first and the last lowest point of the bob
     lows = np.flatnonzero((z[1:-1] < z[:-2]) & (z[1:-1] <= z[2:])) + 1
     assert len(lows) >= 2
@@ -84,9 +82,10 @@ def test_halving_dt_changes_the_trajectory_little(paper_2s, paper_2s_coarse):
     a_f, a_c = fine.column("alpha")[::2], coarse.column("alpha")
     dz = np.abs(z_f - z_c).max()
     da = np.abs(a_f - a_c).max()
-    # stated bound: 1 mm of height (0.2 % of the 0.58 m swing) and 0.05 rad of twist over 2 s
-    assert dz < 1e-3
-    assert da < 5e-2
+    # stated bound: 0.1 mm of height and 5 mrad of twist over 2 s (measured 9.4 um and 0.49 mrad; the
+    # scheme is second order, so the fine run's own error is about a third of the difference)
+    assert dz < 1e-4
+    assert da < 5e-3
 
 
 def test_small_swing_has_the_linearized_frequencies(paper_card):

@@ -48,12 +48,6 @@ def bob_mesh(bob: Bob, sections: int = 48) -> trimesh.Trimesh:
     return trimesh.util.concatenate(meshes)
 
 
-def centreline(mesh, spring: np.ndarray, per_element: int = 8) -> np.ndarray:
-    """Points (n, 3) on the spring's centreline from its control points (nbasis, 12)."""
-    xi = np.linspace(0.0, 1.0, mesh.elements * per_element + 1)
-    return mesh.evaluate(spring[:, 0:3], xi)
-
-
 class SpringSampler:
     """Centreline and directors at fixed xi, from control points by one matrix product (basis built once)."""
 
