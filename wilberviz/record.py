@@ -131,7 +131,7 @@ def rerun_executable() -> str | None:
 def replay(path: Path, web: bool, port: int = 9090, grpc_port: int = 9877) -> int:
     """Open ``path`` in Rerun's viewer (native, or the web viewer on loopback); returns the exit code.
 
-    The viewer runs in its own process group, which Ctrl-C stops as a whole.
+    The viewer runs in its own process group, which Ctrl-C (or SIGTERM) stops as a whole.
     """
     exe = rerun_executable()
     if exe is None:
@@ -146,6 +146,11 @@ def replay(path: Path, web: bool, port: int = 9090, grpc_port: int = 9877) -> in
             return 2
         cmd = [exe, str(path)]
     proc = subprocess.Popen(cmd, start_new_session=True)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
     try:
         return proc.wait()
     except KeyboardInterrupt:
@@ -156,3 +161,5 @@ def replay(path: Path, web: bool, port: int = 9090, grpc_port: int = 9877) -> in
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
