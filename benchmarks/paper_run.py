@@ -46,7 +46,7 @@ def main():
     print(f"real-time factor         {traj.t[-1] / wall:.3f} (simulated s per wall s)")
     print(f"Newton iterations/step   {s['newton_iterations'] / max(steps, 1):.2f}")
     print(f"factorizations           {s['factorizations']} (one per {steps / max(s['factorizations'], 1):.0f} steps)")
-    print(f"split steps              {s['substeps'] // 2} half steps pairs (a step whose Newton failed, redone as two halves)")
+    print(f"half steps               {s['substeps']} (taken where a full step's Newton failed; each split gives two)")
     print(f"max constraint residual  {traj.constraint_residual.max():.2e}")
     print(f"peak RSS                 {rss:.0f} MB")
     E = traj.column("E_total")
