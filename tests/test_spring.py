@@ -70,3 +70,19 @@ def test_love_theory_reduces_to_the_open_coil_formulas():
     k, delta, K = open_coiled(s)
     H = LoveHelix(s).equilibrium(0.0).stiffness
     assert np.allclose([H[0, 0], H[1, 1], H[0, 1]], [k, delta, K], rtol=1e-9)
+
+
+def test_no_spurious_zero_energy_modes(paper_card):
+    """The reduced axial/shear rule must not leave a mechanism: the stiffness projected onto the
+    constraint manifold is positive definite at the loaded equilibrium (the softest physical mode,
+    the bob's swing, sits at 3.4e-5 in these mixed units; a mechanism would give ~1e-12 or less)."""
+    import scipy.linalg as sl
+
+    card, model, eq = paper_card
+    s = model.system
+    u = np.zeros(s.nq)
+    K = -(s.h_q(0, eq.q, u) + s.W_la_q(0, eq.q, eq.la)).toarray()
+    Z = sl.null_space(s.g_q(0, eq.q).toarray())
+    w = np.linalg.eigvalsh(0.5 * (Z.T @ K @ Z + (Z.T @ K @ Z).T))
+    assert Z.shape[1] == s.nq - s.nla                       # the constraints are independent
+    assert w[0] > 1e-6
