@@ -22,19 +22,15 @@ well scaled for every dt. The matrix is exact; its LU factorization is kept acro
 steps while Newton contracts, and refreshed when it does not. A DAE that says how its vectors turn
 (``corotation(q_ref, q)``, an orthogonal P with J(q) ~ P J(q_ref) P^T) lets an old factorization
 follow a spring that twists by several radians: without it the pendulum needs a new matrix nearly
-every step once it spins, with it one every few dozen. Anderson acceleration of the simplified
+every step once it spins, with it one every few dozen (while the bob does not also wobble). Anderson acceleration of the simplified
 Newton iteration (a small least-squares problem per iteration) keeps the iteration converging with an
-older matrix. With ``background=True`` a refreshed matrix is factorized on another core while the
-iteration goes on (SuperLU releases the GIL); the result then depends on timing within the Newton
-tolerance, so the default is the reproducible synchronous mode.
+older matrix.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Iterator
-
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.sparse as sp
@@ -95,7 +91,7 @@ class GeneralizedAlpha:
 
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
                  rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.5,
-                 anderson: int = 4, background: bool = False, qtol: float = 1e-8, predictor: str = "linear",
+                 anderson: int = 4, qtol: float = 1e-8, predictor: str = "linear",
                  max_halvings: int = 3):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is out of range: must be > 0")
@@ -111,7 +107,6 @@ class GeneralizedAlpha:
         self.row_scale = np.where(lengths, 1.0, 1.0 / length_scale) / force_scale
         self.stats = Stats()
         self._lu = None
-        self._pending = None
         self.anderson = anderson
         self.qtol = qtol
         if predictor not in ("constant", "linear"):
@@ -122,8 +117,6 @@ class GeneralizedAlpha:
         self._depth = 0
         self._half = None
         self._corotate = hasattr(dae, "corotation")
-        self.background = background
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="factorize") if background else None
         self._coord_scale = np.where(lengths, 1.0, length_scale)
         self._set_step(self.dt)
 
@@ -188,29 +181,16 @@ class GeneralizedAlpha:
         G = dae.g_q(t, q)
         return sp.bmat([[S, -G.T], [G, None]], format="csc")
 
-    def _factorize(self, t, q, u, udot, la, wait: bool = True):
-        """Refresh the factorization at the given iterate: now, or (``wait=False`` with a background
-        worker) on the other core while the iterations go on with the old one."""
+    def _factorize(self, t, q, u, udot, la):
+        """Refresh the factorization at the given iterate (kept with the q it was built at)."""
         J = self.iteration_matrix(t, q, u, udot, la)
         self.stats.jacobians += 1
         self.stats.factorizations += 1
-        if wait or self._pool is None:
-            try:
-                self._lu = (spla.splu(J, permc_spec="COLAMD"), q.copy())
-            except RuntimeError as exc:             # SuperLU: "Factor is exactly singular"
-                self._lu = None
-                raise StepError(t, np.inf, self.dt, f"the iteration matrix is singular ({exc})") from None
-            self._pending = None
-        else:
-            self._pending = (self._pool.submit(spla.splu, J, permc_spec="COLAMD"), q.copy())
-
-    def _swap_in(self, block: bool = False) -> bool:
-        """Adopt a finished background factorization; True if the matrix changed."""
-        if self._pending is None or not (block or self._pending[0].done()):
-            return False
-        self._lu = (self._pending[0].result(), self._pending[1])
-        self._pending = None
-        return True
+        try:
+            self._lu = (spla.splu(J, permc_spec="COLAMD"), q.copy())
+        except RuntimeError as exc:             # SuperLU: "Factor is exactly singular"
+            self._lu = None
+            raise StepError(t, np.inf, self.dt, f"the iteration matrix is singular ({exc})") from None
 
     def _solve(self, q, rhs, P=None):
         """Newton increment with the kept factorization, turned to the current configuration when the
@@ -244,10 +224,9 @@ class GeneralizedAlpha:
     def _half_integrator(self) -> "GeneralizedAlpha":
         if self._half is None:
             h = GeneralizedAlpha.__new__(GeneralizedAlpha)
-            h.__dict__.update({k: v for k, v in self.__dict__.items() if k not in ("_lu", "_pending", "_half")})
+            h.__dict__.update({k: v for k, v in self.__dict__.items() if k not in ("_lu", "_half")})
             h._set_step(self.dt / 2)
-            h._lu = h._pending = h._half = None
-            h._pool = None
+            h._lu = h._half = None
             h._prev = None
             h._depth = self._depth + 1
             h.stats = self.stats
@@ -259,7 +238,7 @@ class GeneralizedAlpha:
 
         Simplified Newton with Anderson acceleration (memory ``anderson``): the factorization is reused
         across iterations and steps while the scaled error contracts by ``contraction`` per iteration;
-        otherwise it is refreshed at the current iterate (in the background if enabled). A step that
+        otherwise it is refreshed at the current iterate. A step that
         fails is retried once from the predictor with a fresh matrix, twice the iterations and the
         matrix refreshed whenever the contraction stalls (Newton proper).
         """
@@ -268,7 +247,6 @@ class GeneralizedAlpha:
         for retry in (False, True):
             try:
                 if retry or self._lu is None:
-                    self._swap_in(block=True)
                     self._factorize(t, *self._kinematics(s, s.udot)[1:], s.udot, s.la)
                 result, fr, gr = self._newton(s, t, fresh=retry, full=retry)
             except StepError:
@@ -311,10 +289,6 @@ class GeneralizedAlpha:
                 return self._accept(t, q, u, a, udot, la, it, gr), fr, gr
             if it == max_iter:
                 break
-            if self._swap_in():
-                dF.clear()
-                dG.clear()
-                f_prev = P = None
             f, P = self._solve(q, -np.concatenate((R, g / self.beta_p)), P)
             gx = x + f
             if self.anderson and f_prev is not None:
@@ -341,16 +315,14 @@ class GeneralizedAlpha:
                 gr = float(np.abs(self.dae.g(t, q)).max(initial=0))
                 if gr <= self.gtol:
                     return self._accept(t, q, u, a, udot, la, it + 1, gr), fr, gr
-            elif (it > 0 and step > self.contraction * prev and step > 10 * self.qtol
-                  and (full or not fresh) and self._pending is None):
+            elif it > 0 and step > self.contraction * prev and step > 10 * self.qtol and (full or not fresh):
                 # the old matrix no longer contracts (a failed attempt refreshes it as often as needed)
                 a, q, u = self._kinematics(s, x[:nq])
-                self._factorize(t, q, u, x[:nq], x[nq:], wait=not self.background)
-                fresh = not self.background
-                if fresh:
-                    dF.clear()
-                    dG.clear()
-                    f_prev = P = None
+                self._factorize(t, q, u, x[:nq], x[nq:])
+                fresh = True
+                dF.clear()
+                dG.clear()
+                f_prev = P = None
             prev = step
         return None, fr, gr
 
@@ -358,12 +330,6 @@ class GeneralizedAlpha:
         self.stats.steps += 1
         self.stats.iterations += iterations
         return State(t, q, u, a, udot.copy(), la.copy(), iterations, gr)
-
-    def close(self) -> None:
-        """Stop the background worker (if any)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
 
     def integrate(self, s: State, t_end: float) -> Iterator[State]:
         """Steps from ``s`` until ``t_end`` (inclusive up to rounding), yielding each new state."""

@@ -9,12 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from .assembly import dense_pattern
-from .rigid_body import RigidBodyCardan, spatial_H, spatial_H_derivative
+from .rigid_body import RigidBodyCardan, skew, spatial_H, spatial_H_derivative
 from .system import Part
-
-
-def _skew(v):
-    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
 
 
 class BodyLoad(Part):
@@ -49,7 +45,7 @@ class NodeLoad(Part):
         self.beam, self.local = beam, beam.node_dofs(node)
         self.force = np.asarray(force, dtype=float)
         self.moment = np.asarray(moment, dtype=float)
-        S = 0.5 * _skew(self.moment)
+        S = 0.5 * skew(self.moment)
         rows, cols, vals = [], [], []
         for i in range(3):
             o = 3 + 3 * i

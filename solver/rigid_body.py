@@ -95,7 +95,8 @@ def _H_compiled(b, g):
     return H, H_t, H_tt
 
 
-def _skew(v):
+def skew(v):
+    """The matrix of v x (.)."""
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
 
 
@@ -171,14 +172,14 @@ class RigidBodyCardan(Part):
         H, H_t, _, ut, om, Hdot, _ = self._gyro(q, u)
         Th = self.Theta
         dHdu_u = np.einsum("ijk,j->ik", H_t, ut) + Hdot          # d(Hdot u)/du
-        C = _skew(om) @ Th - _skew(Th @ om)                        # d(om x Th om)/d om
+        C = skew(om) @ Th - skew(Th @ om)                        # d(om x Th om)/d om
         D = -(H.T @ (Th @ dHdu_u + C @ H))
         return self._pat_rot[0], self._pat_rot[1], D.ravel()
 
     def h_q(self, t, q, u):
         H, H_t, H_tt, ut, om, Hdot, v = self._gyro(q, u)
         Th = self.Theta
-        C = _skew(om) @ Th - _skew(Th @ om)
+        C = skew(om) @ Th - skew(Th @ om)
         D = np.zeros((3, 3))
         for k in range(3):
             Hk = H_t[:, :, k]

@@ -1,8 +1,8 @@
 """Time simulation of the pendulum: initial states, the step loop as a stream, and the trajectory.
 
-One code path serves every consumer: :func:`stream` yields a :class:`Frame` every ``frame_every``
-steps while it computes, so a viewer can play a run that is still running; :func:`simulate` collects
-the stream into a :class:`Trajectory` (per step: the bob's pose, the energies, Newton iterations and
+One code path serves every consumer: :meth:`Run.frames` yields a :class:`Frame` every ``frame_every``
+steps while it computes, so a viewer can play a run that is still running; :func:`collect` keeps the
+stream as a :class:`Trajectory` (per step: the bob's pose, the energies, Newton iterations and
 constraint residual; per frame: the spring's control points).
 """
 
@@ -161,13 +161,6 @@ class Run:
             yield row, s.residual, frame
 
 
-def stream(model: Pendulum, settings: RunSettings, **kw) -> Iterator[Frame]:
-    """The frames of a run as they are computed."""
-    for _, _, frame in Run(model, settings).frames(**kw):
-        if frame is not None:
-            yield frame
-
-
 def collect(run: Run, progress: Callable[[float, int], None] | None = None,
             on_frame: Callable[[Frame], None] | None = None) -> tuple[Trajectory, BaseException | None]:
     """Run ``run`` to its end and keep everything. A failed step or Ctrl-C ends the run early: the
@@ -192,8 +185,6 @@ def collect(run: Run, progress: Callable[[float, int], None] | None = None,
                     progress(frame.t, frame.step)
     except (StepError, KeyboardInterrupt) as exc:
         error = exc
-    finally:
-        run.integrator.close()
     st = run.integrator.stats
     nb = run.model.beam.nnodes
     traj = Trajectory(settings, rows[:k + 1], resid[:k + 1], np.array(fsteps, dtype=int),

@@ -62,15 +62,11 @@ class StaticSolver:
         return s.h(0.0, q, u) + s.W_la(0.0, q, la), s.g(0.0, q)
 
     def jacobian(self, q, la):
+        """``[[-(dh/dq + d(W la)/dq), -W], [G, 0]]``: the system's one-pass Newton matrix with no mass
+        and no damping term (its force rows carry the opposite sign, see :meth:`newton`)."""
         s = self.sys
-        u = np.zeros(s.nq)
-        Kq = s.h_q(0.0, q, u) + s.W_la_q(0.0, q, la)
-        G = s.g_q(0.0, q)
-        return sp.bmat([[Kq, G.T], [G, None]], format="csc")
-
-    def norms(self, q, la):
-        R, g = self.residual(q, la)
-        return float(np.abs(R * self.row_scale).max()), float(np.abs(g).max()) if len(g) else 0.0
+        zero = np.zeros(s.nq)
+        return s.iteration_matrix(0.0, q, zero, zero, la, 0.0, 1.0, 0.0)
 
     def newton(self, q, la) -> StaticState:
         """Newton's method from (q, la). Converged when the residuals meet the tolerances, or, for
@@ -90,7 +86,7 @@ class StaticSolver:
                 return StaticState(q, la, it, fr, gr)
             if it == self.max_iter:
                 break
-            dx = kkt_solve(self.jacobian(q, la), -np.r_[R, g])
+            dx = kkt_solve(self.jacobian(q, la), np.concatenate((R, -g)))
             step = float(np.abs(dx[:nq] * self.coord_scale).max())
             q += dx[:nq]
             la += dx[nq:]

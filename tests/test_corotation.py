@@ -3,7 +3,6 @@ Q of every vector, forces turn with Q and the stiffness becomes P K P^T, where P
 System.corotation builds from the directors."""
 
 import numpy as np
-import scipy.sparse as sp
 
 from solver.beam import CrossSection, DirectorBeam
 from solver.bspline import Mesh
