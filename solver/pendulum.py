@@ -105,6 +105,37 @@ def tangent_stiffness(model: Pendulum, eq: StaticState, hz: float = 1e-4, ha: fl
     return np.column_stack(cols)
 
 
+def statics_key(params: Parameters) -> tuple:
+    """What the static equilibrium depends on. The nut eccentricity changes the bob's inertia only
+    (its mass and centre of mass stay put), so every e shares one equilibrium: the app reuses it."""
+    b = params.bob
+    mp = mass_properties(b)
+    return (params.spring, params.discretization, params.environment, round(mp.mass, 12),
+            b.cylinder_radius, b.cylinder_height)
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """Tangent stiffnesses of the loaded spring at the bob (Berg & Marshall's k, delta, K_z_theta)
+    and the inertia I = delta m / k that makes the uncoupled frequencies equal (notes)."""
+
+    k: float
+    delta: float
+    coupling: float
+    coupling_asymmetry: float
+    inertia_zz: float
+    eccentricity: float | None         # [m] the e giving that inertia, None if no nut position does
+
+
+def tuning(model: Pendulum, eq: StaticState) -> Tuning:
+    Kt = tangent_stiffness(model, eq)
+    k, delta = float(Kt[0, 0]), float(Kt[1, 1])
+    coupling = 0.5 * float(Kt[0, 1] + Kt[1, 0])
+    I_tune = delta * model.mass_properties.mass / k
+    return Tuning(k, delta, coupling, float(abs(Kt[0, 1] - Kt[1, 0]) / max(abs(coupling), 1e-300)), I_tune,
+                  eccentricity_for_inertia(model.params.bob, I_tune))
+
+
 @dataclass
 class ModelCard:
     unknowns_q: int
@@ -148,13 +179,11 @@ def model_card(params: Parameters | None = None) -> tuple[ModelCard, Pendulum, S
     p = model.params
     eq = model.static_equilibrium()
     qb0, qb = model.system.q0[model.bob.my_qDOF], eq.q[model.bob.my_qDOF]
-    Kt = tangent_stiffness(model, eq)
-    k, delta = Kt[0, 0], Kt[1, 1]
-    coupling = 0.5 * (Kt[0, 1] + Kt[1, 0])
+    tune = tuning(model, eq)
+    k, delta, coupling = tune.k, tune.delta, tune.coupling
     m = model.mass_properties.mass
     I_zz = model.mass_properties.Theta[2, 2]
-    I_tune = delta * m / k
-    e_tune = eccentricity_for_inertia(p.bob, I_tune)
+    I_tune, e_tune = tune.inertia_zz, tune.eccentricity
     card = ModelCard(
         unknowns_q=model.system.nq, unknowns_lambda=model.system.nla,
         bob_mass_kg=m, bob_inertia_kgm2=model.mass_properties.principal_moments,
@@ -167,7 +196,7 @@ def model_card(params: Parameters | None = None) -> tuple[ModelCard, Pendulum, S
         seconds=0.0, fit=model.fit, wire_length_m=p.spring.wire_length, wire_mass_kg=model.beam.mass,
         equilibrium_residual_N=eq.force_residual, constraint_residual=eq.constraint_residual,
         load_steps=eq.load_steps, newton_iterations=eq.iterations,
-        coupling_asymmetry=float(abs(Kt[0, 1] - Kt[1, 0]) / max(abs(coupling), 1e-300)),
+        coupling_asymmetry=tune.coupling_asymmetry,
     )
     card.seconds = time.perf_counter() - t0
     return card, model, eq

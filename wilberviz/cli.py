@@ -282,6 +282,54 @@ def replay(
     raise typer.Exit(_replay(path, web, port))
 
 
+@app.command()
+def serve(
+    host: str = typer.Option("127.0.0.1", "--host", help="Interface to listen on; 0.0.0.0 opens it to the network (lecture hall)."),
+    port: int = typer.Option(8080, "--port", help="TCP port (0 picks a free one)."),
+    config: Optional[Path] = ConfigOpt,
+    elements: Optional[int] = ElemOpt,
+    eccentricity: Optional[float] = EccOpt,
+    dt: Optional[float] = typer.Option(None, "--dt", help="Live time step [s] (default 2.5e-3; see benchmarks/live.py)."),
+    record_dir: Path = typer.Option(Path("."), "--record-dir", help="Where the Record toggle writes its .rrd files."),
+) -> None:
+    """Serve the interactive 3D pendulum in the browser until Ctrl-C."""
+    import signal
+    import time
+
+    if not (0 <= port <= 65535):
+        fail(f"--port {port} is out of range: must lie in [0, 65535]")
+    if dt is not None and not (math.isfinite(dt) and 0 < dt <= 0.02):
+        fail(f"--dt {dt:g} is out of range: must lie in (0, 0.02] s")
+    if not record_dir.is_dir():
+        fail(f"--record-dir {record_dir}: no such directory")
+    params = build_parameters(config, eccentricity, elements)
+    from .serve import App, PortBusy
+
+    def log(msg: str) -> None:
+        typer.echo(msg, err=False)
+        sys.stdout.flush()
+
+    try:
+        server = App(params, host=host, port=port, dt=dt, record_dir=record_dir, log=log)
+    except PortBusy as exc:
+        fail(str(exc))
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    log(f"wilberviz serving at http://{shown}:{server.port}  (Ctrl-C stops)")
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        log("stopping...")
+    finally:
+        server.stop()
+    log("stopped")
+
+
 def main() -> None:
     try:
         app()

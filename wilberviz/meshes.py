@@ -39,10 +39,10 @@ def bob_parts(bob: Bob, sections: int = 48, stripe: bool = True) -> list[tuple[s
     return out
 
 
-def bob_mesh(bob: Bob, sections: int = 48) -> trimesh.Trimesh:
+def bob_mesh(bob: Bob, sections: int = 48, stripe: bool = True) -> trimesh.Trimesh:
     """All parts in one mesh with per-vertex colours."""
     meshes = []
-    for kind, m in bob_parts(bob, sections):
+    for kind, m in bob_parts(bob, sections, stripe):
         m.visual.vertex_colors = np.r_[COLORS[kind], 255]
         meshes.append(m)
     return trimesh.util.concatenate(meshes)
@@ -79,3 +79,31 @@ def quaternion_xyzw(alpha: float, beta: float, gamma: float) -> np.ndarray:
                          aw * bw - ax * bx - ay * by - az * bz])
 
     return mul(mul(q(2, alpha), q(0, beta)), q(1, gamma))
+
+
+class Tube:
+    """A tube around the spring's centreline: faces built once, vertices per frame from r, d2, d3.
+
+    The ring of ``sides`` vertices at each sample is ``r + radius (cos t d2 + sin t d3)``, so the tube
+    turns with the wire's cross-section. Faces index ``ring * sides + side``.
+
+    >>> t = Tube(samples=3, sides=4)
+    >>> t.faces.shape, bool(t.faces.max() < 3 * 4)
+    ((16, 3), True)
+    """
+
+    def __init__(self, samples: int, sides: int):
+        self.samples, self.sides = samples, sides
+        th = np.linspace(0.0, 2 * np.pi, sides, endpoint=False)
+        self._cos, self._sin = np.cos(th)[None, :, None], np.sin(th)[None, :, None]
+        i = np.arange(samples - 1)[:, None]
+        j = np.arange(sides)[None, :]
+        a = i * sides + j
+        b = i * sides + (j + 1) % sides
+        c, d = a + sides, b + sides
+        self.faces = np.stack([np.stack([a, b, d], -1), np.stack([a, d, c], -1)], 2).reshape(-1, 3).astype(np.uint32)
+
+    def vertices(self, r: np.ndarray, d: np.ndarray, radius: float) -> np.ndarray:
+        """(samples * sides, 3) float32 from centreline r (samples, 3) and directors d (samples, 3, 3)."""
+        ring = self._cos * d[:, None, 1, :] + self._sin * d[:, None, 2, :]
+        return (r[:, None, :] + radius * ring).reshape(-1, 3).astype(np.float32)

@@ -1,0 +1,412 @@
+"""``wilberviz serve``: the pendulum in a viser web viewer, for lectures.
+
+The GUI is a short list of handles and callbacks; the physics runs in :mod:`wilberviz.live`'s worker
+thread; a player thread advances the playback clock ~30 times a second and pushes the newest finished
+frame to every browser tab (the spring's tube vertices and the bob's pose), plots ~5 times a second.
+Every tab sees the same pendulum and the same controls (``server.gui`` is shared).
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from collections import deque
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import viser
+import viser.uplot as vu
+
+from solver.bspline import Mesh
+from solver.params import ParameterError, Parameters
+from solver.simulation import Frame
+
+from .live import DISPLACEMENT_RANGE, LiveError, LiveSession, LiveSettings, Statics
+from .meshes import SpringSampler, Tube, bob_mesh, quaternion_xyzw
+
+START_LABELS = {"pull down from equilibrium": "equilibrium", "release from unloaded spring (paper)": "unloaded"}
+DETAIL = {"fine": (8, 12), "normal": (4, 8), "light (Wi-Fi)": (2, 6)}    # samples per element, tube sides
+SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
+PLOT_WINDOW = 20.0          # [s] of simulated time in the live plots
+FRAME_HZ, PLOT_HZ = 30.0, 5.0
+DEBOUNCE = 0.25             # [s] a slider restarts the run once it has rested this long
+
+
+class PortBusy(RuntimeError):
+    pass
+
+
+def check_port(host: str, port: int) -> None:
+    """Raise :class:`PortBusy` if ``port`` is taken (viser would silently move to the next one)."""
+    if port == 0:
+        return
+    s = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.bind((host, port))
+    except OSError as exc:
+        raise PortBusy(f"--port {port}: port {port} on {host} is busy ({exc.strerror}); choose another") from None
+    finally:
+        s.close()
+
+
+class History:
+    """Sliding window of the plotted series (fixed memory: at most ``PLOT_WINDOW`` of frames)."""
+
+    KEYS = ("t", "z_mm", "twist_deg", "E_kin_trans", "E_kin_rot", "E_strain", "E_grav")
+
+    def __init__(self, fps: float):
+        self.rows: deque = deque(maxlen=int(PLOT_WINDOW * fps) + 2)
+
+    def add(self, frame: Frame, z_eq: float, alpha_eq: float, E_eq: dict) -> None:
+        E = frame.energies
+        self.rows.append((frame.t, (frame.bob[2] - z_eq) * 1e3, math.degrees(frame.bob[3] - alpha_eq),
+                          E["E_kin_trans"], E["E_kin_rot"], E["E_strain"] - E_eq.get("E_strain", 0.0),
+                          E["E_grav"] - E_eq.get("E_grav", 0.0)))
+
+    def columns(self) -> tuple[np.ndarray, ...]:
+        a = np.array(self.rows, dtype=float).reshape(-1, len(self.KEYS))
+        return tuple(a[:, i].copy() for i in range(a.shape[1]))
+
+    def clear(self) -> None:
+        self.rows.clear()
+
+
+class App:
+    """The server, its scene and controls, and the player thread."""
+
+    def __init__(self, params: Parameters, host: str = "127.0.0.1", port: int = 8080, dt: float | None = None,
+                 record_dir: Path = Path("."), verbose: bool = True, log=print):
+        check_port(host, port)
+        live = LiveSettings(eccentricity=params.bob.eccentricity, **({"dt": dt} if dt else {}))
+        self.log = log
+        self.record_dir = Path(record_dir)
+        self.session = LiveSession(params, live, Statics())
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server.scene.set_up_direction("+z")
+        self.shown: list[tuple[int, float]] = []     # (generation, t) of the last frames shown (tests)
+        self.history = History(live.fps)
+        self._pending: tuple[float, dict] | None = None
+        self._reported: set[int] = set()
+        self._recorder = None
+        self._record_gen = -1
+        self._stop = threading.Event()
+        self._last_frame: Frame | None = None
+        self._bob_e = None
+        self._build_scene()
+        self._build_gui()
+        self._player = threading.Thread(target=self._play, name="wilberviz-player", daemon=True)
+        self._player.start()
+
+    # -- scene -----------------------------------------------------------------------------------
+    def _build_scene(self) -> None:
+        sc, p = self.server.scene, self.session.params
+        self.top = top = np.array([0.0, 0.0, p.spring.height])
+        sc.add_box("/clamp", color=(90, 90, 100), dimensions=(0.05, 0.05, 0.012), position=top + (0, 0, 0.006))
+        sc.add_box("/clamp/rod", color=(70, 70, 80), dimensions=(0.008, 0.008, 0.08), position=(0, 0, 0.046))
+        self.floor_z = -0.7
+        sc.add_grid("/floor", width=0.8, height=0.8, cell_size=0.05, section_size=0.2, position=(0, 0, self.floor_z))
+        self.bob_frame = sc.add_frame("/bob", show_axes=False)
+        self.spring_handle = None
+        self._rebuild_tube("normal")
+        cam = self.server.initial_camera
+        cam.position = (0.42, -0.55, -0.08)      # the whole pendulum, clamp to floor, at start
+        cam.look_at = (0.0, 0.0, -0.2)
+        cam.up = (0.0, 0.0, 1.0)
+
+    def _rebuild_tube(self, detail: str) -> None:
+        per_element, sides = DETAIL[detail]
+        d = self.session.params.discretization
+        self.sampler = SpringSampler(Mesh(d.elements, d.degree), per_element)
+        self.tube = Tube(len(self.sampler.xi), sides)
+        verts = np.zeros((self.tube.samples * sides, 3), np.float32)
+        if self._last_frame is not None:
+            verts = self._tube_vertices(self._last_frame)
+        if self.spring_handle is not None:
+            self.spring_handle.remove()
+        self.spring_handle = self.server.scene.add_mesh_simple("/spring", verts, self.tube.faces,
+                                                               color=(70, 110, 200), flat_shading=False)
+
+    def _tube_vertices(self, frame: Frame) -> np.ndarray:
+        r, d = self.sampler(frame.spring)
+        radius = self.session.params.spring.wire_diameter / 2 * self.gui_thickness.value
+        return self.tube.vertices(r, d, radius)
+
+    def _set_bob_mesh(self, params: Parameters) -> None:
+        e = params.bob.eccentricity
+        if e == self._bob_e:
+            return
+        self._bob_e = e
+        self.server.scene.add_mesh_trimesh("/bob/mesh", bob_mesh(params.bob, stripe=self.gui_stripe.value))
+
+    # -- GUI -------------------------------------------------------------------------------------
+    def _build_gui(self) -> None:
+        gui, p, live = self.server.gui, self.session.params, self.session.live
+        lo, hi = p.bob.eccentricity_range
+        self.e_range = (math.ceil(lo * 1e4) / 10, math.floor(hi * 1e4) / 10)      # [mm], 0.1 mm grid
+        with gui.add_folder("Pendulum"):
+            self.gui_e = gui.add_slider("Nut eccentricity [mm]", min=self.e_range[0], max=self.e_range[1], step=0.05,
+                                        initial_value=round(p.bob.eccentricity * 1e3, 2),
+                                        hint="Distance of each nut's centre from the cylinder's mantle")
+            self.gui_start = gui.add_dropdown("Start", tuple(START_LABELS), initial_value="pull down from equilibrium")
+            self.gui_disp = gui.add_slider("Pull down [mm]", min=DISPLACEMENT_RANGE[0] * 1e3, max=DISPLACEMENT_RANGE[1] * 1e3,
+                                           step=1.0, initial_value=live.displacement * 1e3)
+            self.gui_twist = gui.add_slider("Initial twist [deg]", min=-180.0, max=180.0, step=1.0, initial_value=0.0)
+            self.gui_tune = gui.add_button("Tune nuts", disabled=True, hint="Set e so that bouncing and twisting "
+                                           "have equal frequencies (computing the tuning...)")
+        with gui.add_folder("Playback"):
+            self.gui_play = gui.add_button("Pause")
+            self.gui_restart = gui.add_button("Restart")
+            self.gui_speed = gui.add_dropdown("Speed", SPEEDS, initial_value="1x")
+        with gui.add_folder("View"):
+            self.gui_thickness = gui.add_slider("Wire thickness (projector)", min=1.0, max=6.0, step=0.5, initial_value=1.0)
+            self.gui_detail = gui.add_dropdown("Spring detail", tuple(DETAIL), initial_value="normal")
+            self.gui_stripe = gui.add_checkbox("Twist marker (stripe)", True)
+        with gui.add_folder("Record"):
+            self.gui_record = gui.add_checkbox("Record to .rrd", False)
+            self.gui_record_info = gui.add_markdown("Writes the run being shown to a Rerun file.")
+        self.gui_readout = gui.add_markdown("Preparing the static equilibrium...")
+        self.plot_motion = gui.add_uplot(
+            data=(np.zeros(0),) * 3, title="displacement [mm] and twist [deg]", aspect=1.6,
+            series=(vu.Series(label="t [s]"), vu.Series(label="displacement [mm]", stroke="#1f77b4", width=2),
+                    vu.Series(label="twist [deg]", stroke="#d62728", width=2)),
+            scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
+        self.plot_energy = gui.add_uplot(
+            data=(np.zeros(0),) * 5, title="energy [mJ] (strain, gravity: change from equilibrium)", aspect=1.6,
+            series=(vu.Series(label="t [s]"), vu.Series(label="bounce kinetic", stroke="#1f77b4", width=2),
+                    vu.Series(label="twist kinetic", stroke="#d62728", width=2),
+                    vu.Series(label="strain", stroke="#2ca02c", width=1.5),
+                    vu.Series(label="gravity", stroke="#7f7f7f", width=1.5)),
+            scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
+
+        def later(**changes):
+            self._pending = (time.monotonic(), {**(self._pending[1] if self._pending else {}), **changes})
+
+        @self.gui_e.on_update
+        def _(event) -> None:
+            v = self._clamped(self.gui_e, self.e_range, "nut eccentricity", "mm", event)
+            later(eccentricity=v * 1e-3)
+
+        @self.gui_disp.on_update
+        def _(event) -> None:
+            v = self._clamped(self.gui_disp, (DISPLACEMENT_RANGE[0] * 1e3, DISPLACEMENT_RANGE[1] * 1e3), "pull down", "mm", event)
+            later(displacement=v * 1e-3)
+
+        @self.gui_twist.on_update
+        def _(event) -> None:
+            v = self._clamped(self.gui_twist, (-180.0, 180.0), "initial twist", "deg", event)
+            later(twist=math.radians(v))
+
+        @self.gui_start.on_update
+        def _(event) -> None:
+            later(start=START_LABELS[self.gui_start.value])
+            self.gui_disp.disabled = self.gui_twist.disabled = START_LABELS[self.gui_start.value] == "unloaded"
+
+        @self.gui_tune.on_click
+        def _(event) -> None:
+            tune = self.session.statics.cached_tuning(self.session.params)
+            if tune is None or tune.eccentricity is None:
+                self.notify("Tuning", "no nut position gives the tuning inertia", error=True)
+                return
+            self.gui_e.value = round(tune.eccentricity * 1e3, 2)
+            self._pending = None
+            self.restart(eccentricity=tune.eccentricity)
+
+        @self.gui_play.on_click
+        def _(event) -> None:
+            self.session.playing = not self.session.playing
+            self.gui_play.label = "Pause" if self.session.playing else "Play"
+
+        @self.gui_restart.on_click
+        def _(event) -> None:
+            self._pending = None
+            self.restart()
+
+        @self.gui_speed.on_update
+        def _(event) -> None:
+            self.session.set_rate(float(self.gui_speed.value.rstrip("x")))
+
+        @self.gui_detail.on_update
+        def _(event) -> None:
+            self._rebuild_tube(self.gui_detail.value)
+
+        @self.gui_stripe.on_update
+        def _(event) -> None:
+            self._bob_e = None
+            self._set_bob_mesh(self.session.params)
+
+        @self.gui_record.on_update
+        def _(event) -> None:
+            if self.gui_record.value:
+                self._start_recording()
+            else:
+                self._stop_recording()
+
+        threading.Thread(target=self._compute_tuning, name="wilberviz-tuning", daemon=True).start()
+
+    def _clamped(self, handle, rng, name, unit, event) -> float:
+        """The handle's value, clamped to ``rng`` with a visible message if it was outside."""
+        v = float(handle.value)
+        lo, hi = rng
+        if not (lo <= v <= hi) or not math.isfinite(v):
+            c = min(max(v, lo), hi) if math.isfinite(v) else lo
+            self.notify("Out of range", f"{name} = {v:g} {unit} must lie in [{lo:g}, {hi:g}] {unit}: set to {c:g} {unit}",
+                        error=True, client=getattr(event, "client", None))
+            handle.value = c
+            return c
+        return v
+
+    def _compute_tuning(self) -> None:
+        from solver.pendulum import Pendulum
+        try:
+            tune = self.session.statics.tuning(Pendulum(self.session.params))
+        except Exception as exc:          # the app keeps working without the button
+            self.log(f"tuning failed: {exc}")
+            return
+        if tune.eccentricity is not None:
+            self.gui_tune.disabled = False
+            self.gui_tune.hint = f"Set e = {tune.eccentricity * 1e3:.2f} mm (I_zz = {tune.inertia_zz:.4e} kg m^2) and restart"
+
+    def notify(self, title: str, body: str, error: bool = False, client=None) -> None:
+        self.log(f"{title}: {body}")
+        for c in ([client] if client is not None else self.server.get_clients().values()):
+            try:
+                c.add_notification(title, body, auto_close_seconds=8.0, color="red" if error else "blue")
+            except Exception:
+                pass
+
+    # -- runs ------------------------------------------------------------------------------------
+    def restart(self, **changes) -> int | None:
+        """Restart from a fresh run with ``changes`` (eccentricity [m], start, displacement [m], twist [rad])."""
+        try:
+            params, live = self.session.with_changes(**changes)
+            gen = self.session.restart(params, live)
+        except (ParameterError, LiveError) as exc:
+            self.notify("Not restarted", str(exc), error=True)
+            return None
+        self.history.clear()
+        self.log(f"restart {gen}: eccentricity {params.bob.eccentricity * 1e3:.2f} mm, start {live.start}, "
+                 f"displacement {live.displacement * 1e3:g} mm, twist {math.degrees(live.twist):g} deg")
+        if self._recorder is not None:
+            self._stop_recording(quiet=True)
+            self._start_recording()
+        return gen
+
+    def _start_recording(self) -> None:
+        from .record import RrdLogger, check_output
+        path = self.record_dir / f"wilberviz-{datetime.now():%Y%m%d-%H%M%S}-run{self.session.generation}.rrd"
+        problem = check_output(path)
+        w = self.session.worker
+        if problem is None and w.model is None:
+            problem = "the run is still being prepared; try again in a moment"
+        if problem is not None:
+            self.notify("Not recording", problem, error=True)
+            self.gui_record.value = False
+            return
+        self._recorder = RrdLogger(path, w.model, w.live.run_settings(), w.z_eq, w.alpha_eq)
+        self._record_gen = w.generation
+        self.gui_record_info.content = f"Recording to `{path.resolve()}`"
+        self.notify("Recording", f"writing {path.resolve()}")
+
+    def _stop_recording(self, quiet: bool = False) -> None:
+        rec, self._recorder = self._recorder, None
+        if rec is None:
+            return
+        rec.close()
+        msg = f"{rec.frames} frames in {rec.path.resolve()} (replay: `wilberviz replay {rec.path}`)"
+        self.gui_record_info.content = "Saved " + msg
+        if not quiet:
+            self.notify("Recording saved", msg)
+
+    # -- the player ------------------------------------------------------------------------------
+    def _play(self) -> None:
+        last = time.monotonic()
+        next_plot = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            try:
+                self._tick(now - last, now >= next_plot)
+            except Exception as exc:       # a broken frame must not stop the player
+                self.log(f"player: {type(exc).__name__}: {exc}")
+            if now >= next_plot:
+                next_plot = now + 1.0 / PLOT_HZ
+            last = now
+            self._stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - now)))
+
+    def _tick(self, wall_dt: float, plots: bool) -> None:
+        if self._pending is not None and time.monotonic() - self._pending[0] >= DEBOUNCE:
+            changes = self._pending[1]
+            self._pending = None
+            self.restart(**changes)
+        s = self.session
+        gen, frames = s.advance(wall_dt)
+        w = s.worker
+        if w.status == "failed" and w.generation not in self._reported:
+            self._reported.add(w.generation)
+            self.notify("Simulation stopped", f"{w.error}. Showing the last good state; change a control or press "
+                        "Restart", error=True)
+        if frames and w.generation == gen:
+            for f in frames:
+                self.history.add(f, w.z_eq, w.alpha_eq, w.E_eq)
+                if self._recorder is not None and self._record_gen == gen:
+                    self._recorder(f)
+            f = frames[-1]
+            self._show(f, s.params)
+            self.shown.append((gen, f.t))
+            del self.shown[:-1000]
+        if plots:
+            self._update_readouts(w)
+
+    def _show(self, frame: Frame, params: Parameters) -> None:
+        self._set_bob_mesh(params)
+        self._last_frame = frame
+        verts = self._tube_vertices(frame)
+        x, y, z, a, b, g = frame.bob
+        qx, qy, qz, qw = quaternion_xyzw(a, b, g)
+        with self.server.atomic():
+            self.spring_handle.vertices = verts
+            self.bob_frame.position = (x, y, z)
+            self.bob_frame.wxyz = (qw, qx, qy, qz)
+        self.server.flush()
+
+    def _update_readouts(self, w) -> None:
+        s, f = self.session, self._last_frame
+        mp_I = None
+        if w.model is not None:
+            mp_I = w.model.mass_properties.Theta[2, 2]
+        tune = s.statics.cached_tuning(s.params)
+        lines = []
+        if w.status == "preparing":
+            lines.append("**Preparing** the run (static equilibrium)...")
+        elif w.status == "failed":
+            lines.append(f"**Stopped:** {w.error}")
+        elif s.waiting:
+            lines.append(f"*computing ahead: {w.realtime_factor:.2f}x real time*")
+        if f is not None and w.status != "preparing":
+            lines.append(f"t = {f.t:6.2f} s &nbsp; displacement = {(f.bob[2] - w.z_eq) * 1e3:+7.1f} mm &nbsp; "
+                         f"twist = {math.degrees(f.bob[3] - w.alpha_eq):+7.1f} deg")
+        lines.append(f"e = {s.params.bob.eccentricity * 1e3:.2f} mm &nbsp; I_zz = "
+                     + (f"{mp_I:.4e}" if mp_I is not None else "...") + " kg m^2 &nbsp; tuning I_zz = "
+                     + (f"{tune.inertia_zz:.4e} kg m^2 (e = {tune.eccentricity * 1e3:.2f} mm)" if tune and tune.eccentricity
+                        else "computing..."))
+        self.gui_readout.content = "\n\n".join(lines)
+        cols = self.history.columns()
+        if len(cols[0]):
+            t = cols[0]
+            self.plot_motion.data = (t, cols[1], cols[2])
+            self.plot_energy.data = (t,) + tuple(c * 1e3 for c in cols[3:7])
+
+    # -- lifetime --------------------------------------------------------------------------------
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    def stop(self) -> None:
+        """Stop the player, the worker, any recording and the server (its port is free afterwards)."""
+        self._stop.set()
+        self._player.join(5.0)
+        self.session.stop()
+        self._stop_recording(quiet=True)
+        self.server.stop()
