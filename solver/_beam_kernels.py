@@ -329,3 +329,47 @@ def ortho_forces_jacobian(la, eldof, N, w):
                                 for x in range(3):
                                     Ke[e, 12 * b + 3 + 3 * i + x, 12 * c + 3 + 3 * j + x] += lij
     return Ke
+
+
+@nb.njit(cache=True)
+def nearest_rotations(d, o):
+    """Per node a the rotation R nearest to d_i = R o_i (Procrustes): the orthogonal polar factor of
+    M = sum_i d_i o_i^T, by Newton's iteration X <- (X + X^-T) / 2 (quadratic; M is close to a rotation
+    for weakly orthonormal directors). Returns R (n, 3, 3) and a flag per node: False where det M <= 0
+    or the iteration did not settle (the caller then falls back to an SVD)."""
+    n = d.shape[0]
+    R = np.empty((n, 3, 3))
+    ok = np.ones(n, dtype=np.bool_)
+    for a in range(n):
+        X = np.zeros((3, 3))
+        for i in range(3):
+            for k in range(3):
+                for j in range(3):
+                    X[k, j] += d[a, i, k] * o[a, i, j]
+        done = False
+        for _ in range(40):
+            c = np.empty((3, 3))            # cofactors: X^-T = c / det X
+            c[0, 0] = X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1]
+            c[0, 1] = X[1, 2] * X[2, 0] - X[1, 0] * X[2, 2]
+            c[0, 2] = X[1, 0] * X[2, 1] - X[1, 1] * X[2, 0]
+            c[1, 0] = X[0, 2] * X[2, 1] - X[0, 1] * X[2, 2]
+            c[1, 1] = X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
+            c[1, 2] = X[0, 1] * X[2, 0] - X[0, 0] * X[2, 1]
+            c[2, 0] = X[0, 1] * X[1, 2] - X[0, 2] * X[1, 1]
+            c[2, 1] = X[0, 2] * X[1, 0] - X[0, 0] * X[1, 2]
+            c[2, 2] = X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0]
+            det = X[0, 0] * c[0, 0] + X[0, 1] * c[0, 1] + X[0, 2] * c[0, 2]
+            if not det > 0.0:
+                break
+            change = 0.0
+            for k in range(3):
+                for j in range(3):
+                    x = 0.5 * (X[k, j] + c[k, j] / det)
+                    change = max(change, abs(x - X[k, j]))
+                    X[k, j] = x
+            if change < 1e-15:
+                done = True
+                break
+        ok[a] = done
+        R[a] = X
+    return R, ok

@@ -220,15 +220,17 @@ class DirectorBeam(Part):
         return {"E_kin_spring": E_kin, "E_strain": self.strain_energy(q), "E_grav": -self._f_grav @ q}
 
     def node_rotations(self, q_ref, q) -> np.ndarray:
-        """Per control point the rotation R (nbasis, 3, 3) nearest to d_i(q) = R d_i(q_ref) (Procrustes)."""
-        d = q.reshape(-1, 12)[:, 3:12].reshape(-1, 3, 3)
-        o = q_ref.reshape(-1, 12)[:, 3:12].reshape(-1, 3, 3)
-        U, _, Vt = np.linalg.svd(np.einsum("aik,aij->akj", d, o))
-        R = U @ Vt
-        flip = np.linalg.det(R) < 0
-        if flip.any():
+        """Per control point the rotation R (nbasis, 3, 3) nearest to d_i(q) = R d_i(q_ref) (Procrustes,
+        compiled polar decomposition; an SVD where that does not apply)."""
+        d = np.ascontiguousarray(q.reshape(-1, 12)[:, 3:12]).reshape(-1, 3, 3)
+        o = np.ascontiguousarray(q_ref.reshape(-1, 12)[:, 3:12]).reshape(-1, 3, 3)
+        R, ok = kern.nearest_rotations(d, o)
+        if not ok.all():
+            bad = ~ok
+            U, _, Vt = np.linalg.svd(np.einsum("aik,aij->akj", d[bad], o[bad]))
+            flip = np.linalg.det(U @ Vt) < 0
             U[flip, :, -1] *= -1
-            R = U @ Vt
+            R[bad] = U @ Vt
         return R
 
     def corotation(self, q_ref, q):

@@ -11,6 +11,7 @@ reference, so X = I there exactly even though the beam's directors are only weak
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from .rigid_body import RigidBodyCardan, cardan_derivatives, cardan_matrix
@@ -95,6 +96,30 @@ def _skew_adjoint(la):
     return L
 
 
+@nb.njit(cache=True)
+def _rotation_rows(WA2T, A1q, W, A2q, A1):
+    """d/dq of _skew_rows(X), X = W A2^T A1: (3, n1 + n2), first for frame 1's coordinates, then frame 2's."""
+    n1, n2 = A1q.shape[2], A2q.shape[2]
+    G = np.zeros((3, n1 + n2))
+    X = np.zeros((3, 3))
+    for m in range(n1 + n2):
+        for i in range(3):
+            for k in range(3):
+                s = 0.0
+                if m < n1:
+                    for j in range(3):
+                        s += WA2T[i, j] * A1q[j, k, m]
+                else:
+                    for j in range(3):
+                        for l in range(3):
+                            s += W[i, j] * A2q[l, j, m - n1] * A1[l, k]
+                X[i, k] = s
+        G[0, m] = X[2, 1] - X[1, 2]
+        G[1, m] = X[0, 2] - X[2, 0]
+        G[2, m] = X[1, 0] - X[0, 1]
+    return G
+
+
 class RigidConnection(Part):
     """Six constraints welding ``frame1`` to ``frame2`` in their reference relative pose."""
 
@@ -140,7 +165,7 @@ class RigidConnection(Part):
 
     def g(self, t, q):
         (r1, _, _, A1, _, _), (r2, _, _, A2, _, _) = self._eval(q)
-        return np.r_[r1 - r2, _skew_rows(self.W @ A2.T @ A1)]
+        return np.concatenate((r1 - r2, _skew_rows(self.W @ A2.T @ A1)))
 
     def _g_q_dense(self, q):
         (r1, r1q, _, A1, A1q, _), (r2, r2q, _, A2, A2q, _) = self._eval(q)
@@ -148,12 +173,8 @@ class RigidConnection(Part):
         n1 = self._n1
         G[:3, :n1] = r1q
         G[:3, n1:] = -r2q
-        X_q1 = np.einsum("ij,jkm->ikm", self.W @ A2.T, A1q)
-        X_q2 = np.einsum("ij,ljm,lk->ikm", self.W, A2q, A1)
-        for X, cols in ((X_q1, slice(0, n1)), (X_q2, slice(n1, None))):
-            G[3, cols] = X[2, 1] - X[1, 2]
-            G[4, cols] = X[0, 2] - X[2, 0]
-            G[5, cols] = X[1, 0] - X[0, 1]
+        c = np.ascontiguousarray
+        G[3:] = _rotation_rows(c(self.W @ A2.T), c(A1q, dtype=float), self.W, c(A2q, dtype=float), c(A1))
         return G
 
     def g_q(self, t, q):

@@ -95,6 +95,22 @@ def _H_compiled(b, g):
     return H, H_t, H_tt
 
 
+@nb.njit(cache=True)
+def _gyroscopic(b, g, ut, Theta):
+    """-H^T (Theta H' theta' + omega x Theta omega): the rotational part of h (module docstring)."""
+    H, H_t, _ = _H_compiled(b, g)
+    om = H @ ut
+    Hdot = np.zeros((3, 3))
+    for k in range(3):
+        Hdot += H_t[:, :, k] * ut[k]
+    Tom = Theta @ om
+    v = Theta @ (Hdot @ ut) + np.array([om[1] * Tom[2] - om[2] * Tom[1], om[2] * Tom[0] - om[0] * Tom[2],
+                                        om[0] * Tom[1] - om[1] * Tom[0]])
+    out = np.zeros(6)
+    out[3:] = -(H.T @ v)
+    return out
+
+
 def skew(v):
     """The matrix of v x (.)."""
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
@@ -165,8 +181,7 @@ class RigidBodyCardan(Part):
         return H, H_t, H_tt, ut, om, Hdot, v
 
     def h(self, t, q, u):
-        H, *_, v = self._gyro(q, u)
-        return np.r_[0.0, 0.0, 0.0, -H.T @ v]
+        return _gyroscopic(float(q[4]), float(q[5]), np.ascontiguousarray(u[3:6], dtype=np.float64), self.Theta)
 
     def h_u(self, t, q, u):
         H, H_t, _, ut, om, Hdot, _ = self._gyro(q, u)
@@ -188,7 +203,7 @@ class RigidBodyCardan(Part):
         return self._pat_rot[0], self._pat_rot[1], D.ravel()
 
     def f_load(self, t, q):
-        return np.r_[self.mass * self.gravity, 0.0, 0.0, 0.0]
+        return np.concatenate((self.mass * self.gravity, np.zeros(3)))
 
     def corotation(self, q_ref, q):
         R = cardan_matrix(q[3:6]) @ cardan_matrix(q_ref[3:6]).T

@@ -28,6 +28,7 @@ from solver.integrator import StepError
 from solver.params import ParameterError, Parameters
 from solver.pendulum import ALPHA, Z, Pendulum, StaticState, Tuning, statics_key, tuning
 from solver.simulation import Frame, Run, RunSettings, SimulationError
+from solver.statics import ConvergenceError
 
 LIVE_DT = 2.5e-3           # [s] see benchmarks/live.py: the bob's path stays within 1 mm of dt 5e-4
 DISPLACEMENT_RANGE = (-0.06, 0.12)     # [m] pulled down (+) or pushed up (-) from the equilibrium
@@ -142,7 +143,7 @@ class Worker(threading.Thread):
                         self._cond.wait(0.1)
                 tick = time.perf_counter()
             self.status = "stopped" if self._halt.is_set() else "finished"
-        except (StepError, SimulationError, ParameterError) as exc:
+        except (StepError, SimulationError, ParameterError, ConvergenceError) as exc:
             self.status, self.error = "failed", str(exc)
         except Exception as exc:                 # never kill the server: report and keep the last frames
             traceback.print_exc()

@@ -44,6 +44,7 @@ def check_port(host: str, port: int) -> None:
     if port == 0:
         return
     s = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)     # as the server does: TIME_WAIT is not busy
     try:
         s.bind((host, port))
     except OSError as exc:
@@ -146,6 +147,19 @@ class App:
         gui, p, live = self.server.gui, self.session.params, self.session.live
         lo, hi = p.bob.eccentricity_range
         self.e_range = (math.ceil(lo * 1e4) / 10, math.floor(hi * 1e4) / 10)      # [mm], 0.1 mm grid
+        self.gui_readout = gui.add_markdown("Preparing the static equilibrium...")
+        self.plot_motion = gui.add_uplot(
+            data=(np.zeros(0),) * 3, title="displacement [mm] and twist [deg]", aspect=2.0,
+            series=(vu.Series(label="t [s]"), vu.Series(label="displacement [mm]", stroke="#1f77b4", width=2),
+                    vu.Series(label="twist [deg]", stroke="#d62728", width=2)),
+            scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
+        self.plot_energy = gui.add_uplot(
+            data=(np.zeros(0),) * 5, title="energy [mJ] (strain, gravity: change from equilibrium)", aspect=2.0,
+            series=(vu.Series(label="t [s]"), vu.Series(label="bounce kinetic", stroke="#1f77b4", width=2),
+                    vu.Series(label="twist kinetic", stroke="#d62728", width=2),
+                    vu.Series(label="strain", stroke="#2ca02c", width=1.5),
+                    vu.Series(label="gravity", stroke="#7f7f7f", width=1.5)),
+            scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
         with gui.add_folder("Pendulum"):
             self.gui_e = gui.add_slider("Nut eccentricity [mm]", min=self.e_range[0], max=self.e_range[1], step=0.05,
                                         initial_value=round(p.bob.eccentricity * 1e3, 2),
@@ -160,27 +174,13 @@ class App:
             self.gui_play = gui.add_button("Pause")
             self.gui_restart = gui.add_button("Restart")
             self.gui_speed = gui.add_dropdown("Speed", SPEEDS, initial_value="1x")
-        with gui.add_folder("View"):
+        with gui.add_folder("View", expand_by_default=False):
             self.gui_thickness = gui.add_slider("Wire thickness (projector)", min=1.0, max=6.0, step=0.5, initial_value=1.0)
             self.gui_detail = gui.add_dropdown("Spring detail", tuple(DETAIL), initial_value="normal")
             self.gui_stripe = gui.add_checkbox("Twist marker (stripe)", True)
-        with gui.add_folder("Record"):
+        with gui.add_folder("Record", expand_by_default=False):
             self.gui_record = gui.add_checkbox("Record to .rrd", False)
             self.gui_record_info = gui.add_markdown("Writes the run being shown to a Rerun file.")
-        self.gui_readout = gui.add_markdown("Preparing the static equilibrium...")
-        self.plot_motion = gui.add_uplot(
-            data=(np.zeros(0),) * 3, title="displacement [mm] and twist [deg]", aspect=1.6,
-            series=(vu.Series(label="t [s]"), vu.Series(label="displacement [mm]", stroke="#1f77b4", width=2),
-                    vu.Series(label="twist [deg]", stroke="#d62728", width=2)),
-            scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
-        self.plot_energy = gui.add_uplot(
-            data=(np.zeros(0),) * 5, title="energy [mJ] (strain, gravity: change from equilibrium)", aspect=1.6,
-            series=(vu.Series(label="t [s]"), vu.Series(label="bounce kinetic", stroke="#1f77b4", width=2),
-                    vu.Series(label="twist kinetic", stroke="#d62728", width=2),
-                    vu.Series(label="strain", stroke="#2ca02c", width=1.5),
-                    vu.Series(label="gravity", stroke="#7f7f7f", width=1.5)),
-            scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
-
         def later(**changes):
             self._pending = (time.monotonic(), {**(self._pending[1] if self._pending else {}), **changes})
 

@@ -1,0 +1,134 @@
+"""The live pipeline of `wilberviz serve` without a browser: the worker, the playback clock, restarts,
+failures and the server's lifetime (the server's own handles, no websocket)."""
+
+import socket
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+
+from solver.integrator import GeneralizedAlpha, StepError
+from solver.params import Parameters
+from wilberviz.live import LiveError, LiveSession, LiveSettings, Statics
+from wilberviz.serve import App, PortBusy
+
+PARAMS = Parameters().with_values(discretization={"elements": 96})     # a small model: fast
+
+
+@pytest.fixture(scope="module")
+def statics():
+    return Statics()
+
+
+def play(session, seconds, wall_step=0.05, rate=4.0):
+    """Drive the clock like the player thread does, for ``seconds`` of wall time once the run has its
+    first frame (the static solve comes first; at most a minute on a loaded CI machine)."""
+    session.set_rate(rate)
+    deadline = time.monotonic() + 60
+    while session.worker.first_frame_wall is None and session.worker.status != "failed" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        gen, frames = session.advance(wall_step)
+        out += [(gen, f.t) for f in frames]
+        time.sleep(wall_step)
+    return out
+
+
+def test_frames_arrive_in_time_order_and_a_restart_discards_the_old_run(statics):
+    s = LiveSession(PARAMS, LiveSettings(eccentricity=PARAMS.bob.eccentricity, displacement=0.02), statics)
+    try:
+        first = play(s, 8.0)
+        assert len(first) > 10, "no frames within 8 s"
+        t = np.array([ft for _, ft in first])
+        assert t[0] == 0.0 and np.all(np.diff(t) > 0), "frames out of time order"
+        every = s.live.run_settings().frame_every * s.live.dt
+        assert np.allclose(np.diff(t), every, atol=1e-9), "no frame may be skipped or repeated"
+        old = s.worker
+        gen = s.restart(*s.with_changes(eccentricity=0.012, displacement=0.01))
+        after = play(s, 4.0)
+        assert after and all(g == gen for g, _ in after), "a frame of the old run was shown after the restart"
+        assert after[0][1] == 0.0, "the new run starts at t = 0"
+        old.join(5.0)
+        assert not old.is_alive(), "the old worker kept computing"
+        assert s.worker.model.mass_properties.Theta[2, 2] > old.model.mass_properties.Theta[2, 2]
+    finally:
+        s.stop()
+
+
+def test_the_clock_never_runs_past_the_newest_finished_frame(statics):
+    s = LiveSession(PARAMS, LiveSettings(eccentricity=PARAMS.bob.eccentricity), statics)
+    try:
+        got = play(s, 3.0, rate=4.0)          # 4x asks for more than the worker can compute
+        assert got
+        assert s.t <= s.worker.t_computed + 1e-12
+        s.playing = False
+        t_paused = s.t
+        assert play(s, 0.5) == [] and s.t == t_paused, "a paused clock moved"
+    finally:
+        s.stop()
+
+
+def test_bad_live_settings_are_refused_and_keep_the_run(statics):
+    s = LiveSession(PARAMS, LiveSettings(eccentricity=PARAMS.bob.eccentricity), statics)
+    try:
+        gen = s.generation
+        with pytest.raises(LiveError, match=r"displacement = 500 mm is out of range: must lie in \[-60, 120\] mm"):
+            s.with_changes(displacement=0.5)
+        with pytest.raises(ValueError, match=r"bob.eccentricity = 0.05 is out of range"):
+            s.with_changes(eccentricity=0.05)
+        assert s.generation == gen
+        assert s.set_rate(10.0) == 4.0 and s.set_rate(0.01) == 0.25
+    finally:
+        s.stop()
+
+
+def test_a_failing_solve_reports_and_keeps_the_last_good_state(statics, monkeypatch):
+    original = GeneralizedAlpha.step
+
+    def failing(self, st):
+        if st.t >= 0.1:
+            raise StepError(st.t + self.dt, 3.5, self.dt, "Newton did not converge")
+        return original(self, st)
+
+    monkeypatch.setattr(GeneralizedAlpha, "step", failing)
+    s = LiveSession(PARAMS, LiveSettings(eccentricity=PARAMS.bob.eccentricity), statics)
+    try:
+        got = play(s, 6.0)
+        w = s.worker
+        assert w.status == "failed"
+        assert "time step failed at t = 0.1" in w.error and "dt = 0.0025" in w.error
+        assert got and abs(got[-1][1] - 0.1) < 1 / 60 + 1e-9, "the frames up to the failure are kept"
+    finally:
+        s.stop()
+
+
+def test_app_serves_restarts_and_frees_its_port_on_stop(statics):
+    app = App(PARAMS, port=0, log=lambda msg: None)
+    port = app.port
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as r:
+            assert r.status == 200
+        with pytest.raises(PortBusy, match=rf"--port {port}: port {port} on 127.0.0.1 is busy"):
+            App(PARAMS, port=port, log=lambda msg: None)
+        deadline = time.monotonic() + 30
+        while not app.shown and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert app.shown, "the player showed no frame"
+        assert app.restart(eccentricity=0.05) is None, "an out-of-range eccentricity restarted the run"
+        gen = app.restart(eccentricity=0.01)
+        assert gen == app.session.generation and app.session.params.bob.eccentricity == 0.01
+        deadline = time.monotonic() + 30
+        while not any(g == gen for g, _ in app.shown) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert any(g == gen for g, _ in app.shown)
+    finally:
+        app.stop()
+    s = socket.socket()
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # like any server: TIME_WAIT is free
+        s.bind(("127.0.0.1", port))             # raises if the server still holds the port
+    finally:
+        s.close()
