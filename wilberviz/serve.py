@@ -79,15 +79,16 @@ class App:
     """The server, its scene and controls, and the player thread."""
 
     def __init__(self, params: Parameters, host: str = "127.0.0.1", port: int = 8080, dt: float | None = None,
-                 record_dir: Path = Path("."), verbose: bool = True, log=print):
+                 record_dir: Path = Path("."), log=print, statics: Statics | None = None):
         check_port(host, port)
         live = LiveSettings(eccentricity=params.bob.eccentricity, **({"dt": dt} if dt else {}))
         self.log = log
         self.record_dir = Path(record_dir)
-        self.session = LiveSession(params, live, Statics())
+        self.session = LiveSession(params, live, statics or Statics())
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
         self.shown: list[tuple[int, float]] = []     # (generation, t) of the last frames shown (tests)
+        self.pushed = 0                              # frames pushed to the clients
         self.history = History(live.fps)
         self._pending: tuple[float, dict] | None = None
         self._reported: set[int] = set()
@@ -355,6 +356,7 @@ class App:
             f = frames[-1]
             self._show(f, s.params)
             self.shown.append((gen, f.t))
+            self.pushed += 1
             del self.shown[:-1000]
         if plots:
             self._update_readouts(w)
