@@ -133,7 +133,7 @@ class GeneralizedAlpha:
 
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
                  rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.5,
-                 anderson: int = 4, qtol: float = 1e-8, predictor: str = "linear",
+                 anderson: int = 4, qtol: float = 1e-8, predictor: str = "quadratic",
                  max_halvings: int = 3):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is out of range: must be > 0")
@@ -152,8 +152,8 @@ class GeneralizedAlpha:
         self._band = None           # kept across factorizations: the ordering is computed once
         self.anderson = anderson
         self.qtol = qtol
-        if predictor not in ("constant", "linear"):
-            raise ValueError(f"predictor = {predictor!r}: must be 'constant' or 'linear'")
+        if predictor not in ("constant", "linear", "quadratic"):
+            raise ValueError(f"predictor = {predictor!r}: must be 'constant', 'linear' or 'quadratic'")
         self.predictor = predictor
         self._prev = None
         self.max_halvings = max_halvings
@@ -300,7 +300,9 @@ class GeneralizedAlpha:
                     raise
                 continue
             if result is not None:
-                self._prev = (result.t, np.concatenate((s.udot, s.la)))   # for the next predictor
+                # (v', la) of the last steps, newest first, for the next predictor
+                older = self._prev[1][:1] if self._prev is not None and self._prev[0] == s.t else []
+                self._prev = (result.t, [np.concatenate((s.udot, s.la))] + older)
                 return result
         self._lu = None
         finite = np.isfinite(fr) and np.isfinite(gr)
@@ -309,11 +311,15 @@ class GeneralizedAlpha:
                         else "NaN in the residual")
 
     def _predict(self, s: State) -> np.ndarray:
-        """Start of the iteration: (v', la) of the last step, or extrapolated linearly from the last two."""
+        """Start of the iteration: (v', la) of the last step ("constant"), or extrapolated from the last
+        two ("linear") or three ("quadratic") steps."""
         x = np.concatenate((s.udot, s.la))
         prev = self._prev
-        if self.predictor == "linear" and prev is not None and prev[0] == s.t:
-            x = 2.0 * x - prev[1]
+        h = prev[1] if prev is not None and prev[0] == s.t else []
+        if self.predictor == "quadratic" and len(h) >= 2:
+            return 3.0 * x - 3.0 * h[0] + h[1]
+        if self.predictor in ("linear", "quadratic") and h:
+            return 2.0 * x - h[0]
         return x
 
     def _newton(self, s: State, t: float, fresh: bool, full: bool = False):
