@@ -60,33 +60,42 @@ def compute_rtf(params, statics, live: LiveSettings, seconds: float) -> None:
 
 
 def delivery(app: App, seconds: float) -> None:
+    """One headless Chromium tab; bytes counted where viser hands them to the websocket (the browser
+    opens its websocket in a Web Worker, which playwright does not see)."""
     from playwright.sync_api import sync_playwright
+    from websockets.asyncio.server import ServerConnection
 
     args = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--enable-unsafe-swiftshader",
             "--use-angle=swiftshader", "--disable-background-networking", "--disable-sync"]
-    received = [0, 0]
+    sent = {}
+    original = ServerConnection.send
 
-    def on_ws(ws):
-        def count(payload):
-            received[0] += len(payload)
-            received[1] += 1
-        ws.on("framereceived", count)
+    async def counting_send(self, message, *a, **k):
+        n, m = sent.get(id(self), (0, 0))
+        sent[id(self)] = (n + len(message), m + 1)
+        return await original(self, message, *a, **k)
 
-    with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
-        ctx = p.chromium.launch_persistent_context(profile, executable_path=shutil.which("chromium"), headless=True, args=args)
-        page = ctx.new_page()
-        page.on("websocket", on_ws)
-        page.goto(f"http://127.0.0.1:{app.port}")
-        page.get_by_text("displacement =").first.wait_for(timeout=120_000)
-        time.sleep(2.0)
-        b0, n0, shown0, t0 = received[0], received[1], app.pushed, time.monotonic()
-        time.sleep(seconds)
-        b1, n1, shown1, t1 = received[0], received[1], app.pushed, time.monotonic()
-        ctx.close()
+    ServerConnection.send = counting_send
+    try:
+        with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+            ctx = p.chromium.launch_persistent_context(profile, executable_path=shutil.which("chromium"), headless=True, args=args)
+            page = ctx.new_page()
+            page.goto(f"http://127.0.0.1:{app.port}")
+            page.get_by_text("displacement =").first.wait_for(timeout=120_000)
+            time.sleep(2.0)
+            b0, n0 = map(sum, zip(*sent.values()))
+            shown0, t0 = app.pushed, time.monotonic()
+            time.sleep(seconds)
+            b1, n1 = map(sum, zip(*sent.values()))
+            shown1, t1 = app.pushed, time.monotonic()
+            ctx.close()
+    finally:
+        ServerConnection.send = original
     frames = shown1 - shown0
-    print(f"  {frames / (t1 - t0):.1f} frames/s pushed; one tab received {(b1 - b0) / 1e6 / (t1 - t0):.2f} MB/s in "
+    print(f"  {frames / (t1 - t0):.1f} frames/s pushed; one tab was sent {(b1 - b0) / 1e6 / (t1 - t0):.2f} MB/s in "
           f"{n1 - n0} websocket messages = {(b1 - b0) / max(frames, 1) / 1e3:.1f} kB per frame "
-          f"(spring detail 'normal': {app.tube.samples * app.tube.sides} vertices)", flush=True)
+          f"(spring detail 'normal': {app.tube.samples * app.tube.sides} vertices = "
+          f"{app.tube.samples * app.tube.sides * 12 / 1e3:.1f} kB of float32)", flush=True)
 
 
 def latency(app: App) -> None:
@@ -168,8 +177,9 @@ def main() -> None:
         delivery(app, 20.0)
         print("3. latency", flush=True)
         latency(app)
-        print("4. memory", flush=True)
-        memory(app, args.minutes)
+        if args.minutes > 0:
+            print("4. memory", flush=True)
+            memory(app, args.minutes)
     finally:
         app.stop()
     if not args.skip_accuracy:

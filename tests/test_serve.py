@@ -2,6 +2,7 @@
 failures and the server's lifetime (the server's own handles, no websocket)."""
 
 import socket
+import subprocess
 import time
 import urllib.request
 
@@ -10,6 +11,7 @@ import pytest
 
 from solver.integrator import GeneralizedAlpha, StepError
 from solver.params import Parameters
+from wilberviz.record import rerun_executable
 from wilberviz.live import LiveError, LiveSession, LiveSettings, Statics
 from wilberviz.serve import App, PortBusy
 
@@ -132,3 +134,29 @@ def test_app_serves_restarts_and_frees_its_port_on_stop(statics):
         s.bind(("127.0.0.1", port))             # raises if the server still holds the port
     finally:
         s.close()
+
+
+def test_record_toggle_writes_the_frames_being_shown(tmp_path, statics):
+    from test_record import read
+
+    app = App(PARAMS, port=0, log=lambda msg: None, record_dir=tmp_path, statics=statics)
+    try:
+        deadline = time.monotonic() + 60
+        while not app.shown and time.monotonic() < deadline:
+            time.sleep(0.1)
+        path = app.start_recording()
+        assert path is not None and path.parent == tmp_path and path.suffix == ".rrd"
+        assert str(path.resolve()) in app.gui_record_info.content, "the panel does not tell where the file is"
+        n0 = len(app.shown)
+        time.sleep(4.0)
+        shown = [t for g, t in app.shown[n0:]]
+        assert app.stop_recording() == path
+        assert "Saved" in app.gui_record_info.content
+    finally:
+        app.stop()
+    data = read(path)
+    assert {"/world/spring", "/world/bob", "/plots/motion/displacement", "/plots/energy/E_kin_rot"} <= set(data)
+    times = sorted(t for t, v in data["/plots/motion/displacement"] if t is not None)
+    assert len(times) >= len(shown) >= 1, "every frame shown while recording is in the file"
+    assert np.all(np.diff(times) > 0)
+    assert subprocess.run([rerun_executable(), "rrd", "verify", str(path)], capture_output=True).returncode == 0

@@ -241,9 +241,9 @@ class App:
         @self.gui_record.on_update
         def _(event) -> None:
             if self.gui_record.value:
-                self._start_recording()
+                self.start_recording()
             else:
-                self._stop_recording()
+                self.stop_recording()
 
         threading.Thread(target=self._compute_tuning, name="wilberviz-tuning", daemon=True).start()
 
@@ -291,11 +291,11 @@ class App:
         self.log(f"restart {gen}: eccentricity {params.bob.eccentricity * 1e3:.2f} mm, start {live.start}, "
                  f"displacement {live.displacement * 1e3:g} mm, twist {math.degrees(live.twist):g} deg")
         if self._recorder is not None:
-            self._stop_recording(quiet=True)
-            self._start_recording()
+            self.stop_recording(quiet=True)
+            self.start_recording()
         return gen
 
-    def _start_recording(self) -> None:
+    def start_recording(self) -> Path | None:
         from .record import RrdLogger, check_output
         path = self.record_dir / f"wilberviz-{datetime.now():%Y%m%d-%H%M%S}-run{self.session.generation}.rrd"
         problem = check_output(path)
@@ -305,21 +305,23 @@ class App:
         if problem is not None:
             self.notify("Not recording", problem, error=True)
             self.gui_record.value = False
-            return
+            return None
         self._recorder = RrdLogger(path, w.model, w.live.run_settings(), w.z_eq, w.alpha_eq)
         self._record_gen = w.generation
         self.gui_record_info.content = f"Recording to `{path.resolve()}`"
         self.notify("Recording", f"writing {path.resolve()}")
+        return path
 
-    def _stop_recording(self, quiet: bool = False) -> None:
+    def stop_recording(self, quiet: bool = False) -> Path | None:
         rec, self._recorder = self._recorder, None
         if rec is None:
-            return
+            return None
         rec.close()
         msg = f"{rec.frames} frames in {rec.path.resolve()} (replay: `wilberviz replay {rec.path}`)"
         self.gui_record_info.content = "Saved " + msg
         if not quiet:
             self.notify("Recording saved", msg)
+        return rec.path
 
     # -- the player ------------------------------------------------------------------------------
     def _play(self) -> None:
@@ -410,5 +412,5 @@ class App:
         self._stop.set()
         self._player.join(5.0)
         self.session.stop()
-        self._stop_recording(quiet=True)
+        self.stop_recording(quiet=True)
         self.server.stop()
