@@ -99,3 +99,9 @@ def test_small_swing_has_the_linearized_frequencies(paper_card):
     w_fit, rms = fit_two_modes(traj.t, traj.column("z"), tuple(w_lin))
     assert rms < 0.05 * np.ptp(traj.column("z"))              # two modes describe the swing
     assert np.all(np.abs(w_fit / w_lin - 1) < 0.02), (w_fit, w_lin)
+    # and the FE model's own linearization (projected onto the constraints) within 1 %
+    from solver.modes import Linearization, bounce_twist_pair
+
+    lo, hi = bounce_twist_pair(Linearization(model, eq).modes(6))
+    w_fe = 2 * np.pi * np.array([lo.frequency_hz, hi.frequency_hz])
+    assert np.all(np.abs(w_fit / w_fe - 1) < 0.01), (w_fit, w_fe)

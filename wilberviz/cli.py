@@ -283,6 +283,102 @@ def replay(
 
 
 @app.command()
+def modes(
+    eccentricity: Optional[float] = EccOpt,
+    count: int = typer.Option(8, "--count", help="How many of the lowest modes (1 to 50)."),
+    elements: Optional[int] = ElemOpt,
+    config: Optional[Path] = ConfigOpt,
+    as_json: bool = typer.Option(False, "--json", help="A JSON list of {frequency_hz, kind, bounce_share, ...}."),
+) -> None:
+    """Normal modes of the pendulum linearized at its static equilibrium."""
+    if not 1 <= count <= 50:
+        fail(f"--count {count} is out of range: must lie in [1, 50]")
+    params = build_parameters(config, eccentricity, elements)
+    from solver.modes import normal_modes
+    from solver.pendulum import Pendulum
+    from solver.statics import ConvergenceError
+
+    model = Pendulum(params)
+    try:
+        eq = model.static_equilibrium()
+    except ConvergenceError as exc:
+        fail(f"static equilibrium failed: {exc}")
+    found = normal_modes(model, eq, count)
+    if as_json:
+        typer.echo(json.dumps([m.to_json() for m in found], indent=2))
+        return
+    typer.echo(f"normal modes at the static equilibrium, e = {params.bob.eccentricity * 1e3:g} mm "
+               "(kinetic-energy shares of the bob's bounce, twist and swing)")
+    for i, m in enumerate(found, 1):
+        typer.echo(f"  {i:2d}  {m.frequency_hz:9.4f} Hz  {m.kind:12s}  bounce {m.bounce_share:6.1%}  "
+                   f"twist {m.twist_share:6.1%}  swing {m.swing_share:6.1%}")
+
+
+@app.command()
+def tune(
+    elements: Optional[int] = ElemOpt,
+    config: Optional[Path] = ConfigOpt,
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+) -> None:
+    """Find the nut eccentricity for complete energy exchange (linear estimate, refined by FE runs)."""
+    params = build_parameters(config, None, elements)
+    from solver.integrator import StepError
+    from solver.statics import ConvergenceError
+    from solver.tune import tune_nuts
+
+    try:
+        res = tune_nuts(params, progress=lambda msg: typer.echo(msg, err=True))
+    except (ConvergenceError, StepError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1)
+    if as_json:
+        typer.echo(json.dumps(res.to_json(), indent=2))
+        return
+    beat = f"{res.beat_period:.2f} s" if res.beat_period else "not reached"
+    typer.echo("\n".join([
+        f"tuned nut eccentricity  e = {res.eccentricity * 1e3:.3f} mm (linear estimate {res.estimate * 1e3:.3f} mm)",
+        f"bob inertia             I_zz = {res.inertia_zz:.5e} kg m^2 (paper: {res.paper_inertia_zz:.4e})",
+        f"beat period             {beat}",
+        f"energy exchanged        {100 * res.exchange_fraction:.2f} % (paper's inertia: {100 * res.paper_exchange_fraction:.2f} %)",
+    ]))
+
+
+@app.command()
+def sweep(
+    eccentricity: str = typer.Option(..., "--eccentricity", help="START:STOP:STEP in mm, e.g. 3:30:0.5."),
+    out: Path = typer.Option(..., "--out", help="Directory for sweep.csv and sweep.png."),
+    elements: Optional[int] = ElemOpt,
+    config: Optional[Path] = ConfigOpt,
+) -> None:
+    """Bounce/twist normal frequencies against e: FE linearization and lumped model (the avoided crossing)."""
+    params = build_parameters(config, None, elements)
+    from .sweep import parse_range, write
+
+    lo, hi = params.bob.eccentricity_range
+    try:
+        values = parse_range(eccentricity, lo * 1e3, hi * 1e3)
+    except ValueError as exc:
+        fail(str(exc))
+    if out.exists() and not out.is_dir():
+        fail(f"--out {out}: exists and is not a directory")
+    if not out.parent.is_dir():
+        fail(f"--out {out}: directory {str(out.parent)!r} does not exist")
+    from solver.modes import sweep as run_sweep
+    from solver.statics import ConvergenceError
+
+    try:
+        rows = run_sweep(params, values, progress=lambda i, n: typer.echo(f"\r  {i}/{n} eccentricities", err=True, nl=i == n))
+    except ConvergenceError as exc:
+        fail(f"static equilibrium failed: {exc}")
+    marks = {"paper": 7.75}
+    best = min(rows, key=lambda r: r["fe_upper_hz"] - r["fe_lower_hz"])
+    marks["closest approach"] = best["eccentricity_mm"]
+    csv_path, png_path = write(rows, out, marks)
+    typer.echo(f"wrote {csv_path} and {png_path}; closest approach at e = {best['eccentricity_mm']:g} mm "
+               f"({best['fe_lower_hz']:.4f} / {best['fe_upper_hz']:.4f} Hz)", err=True)
+
+
+@app.command()
 def serve(
     host: str = typer.Option("127.0.0.1", "--host", help="Interface to listen on; 0.0.0.0 opens it to the network (lecture hall)."),
     port: int = typer.Option(8080, "--port", help="TCP port (0 picks a free one)."),

@@ -56,16 +56,16 @@ def check_port(host: str, port: int) -> None:
 class History:
     """Sliding window of the plotted series (fixed memory: at most ``PLOT_WINDOW`` of frames)."""
 
-    KEYS = ("t", "z_mm", "twist_deg", "E_kin_trans", "E_kin_rot", "E_strain", "E_grav")
+    KEYS = ("t", "z_mm", "twist_deg", "E_kin_trans", "E_kin_rot", "dV")
 
     def __init__(self, fps: float):
         self.rows: deque = deque(maxlen=int(PLOT_WINDOW * fps) + 2)
 
     def add(self, frame: Frame, z_eq: float, alpha_eq: float, E_eq: dict) -> None:
         E = frame.energies
+        dV = E["E_strain"] + E["E_grav"] - E_eq.get("E_strain", 0.0) - E_eq.get("E_grav", 0.0)
         self.rows.append((frame.t, (frame.bob[2] - z_eq) * 1e3, math.degrees(frame.bob[3] - alpha_eq),
-                          E["E_kin_trans"], E["E_kin_rot"], E["E_strain"] - E_eq.get("E_strain", 0.0),
-                          E["E_grav"] - E_eq.get("E_grav", 0.0)))
+                          E["E_kin_trans"], E["E_kin_rot"], dV))
 
     def columns(self) -> tuple[np.ndarray, ...]:
         a = np.array(self.rows, dtype=float).reshape(-1, len(self.KEYS))
@@ -155,11 +155,11 @@ class App:
                     vu.Series(label="twist [deg]", stroke="#d62728", width=2)),
             scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
         self.plot_energy = gui.add_uplot(
-            data=(np.zeros(0),) * 5, title="energy [mJ] (strain, gravity: change from equilibrium)", aspect=2.0,
+            data=(np.zeros(0),) * 4, title="energy [mJ]: bob's kinetic, and potential (strain + gravity) above equilibrium",
+            aspect=2.0,
             series=(vu.Series(label="t [s]"), vu.Series(label="bounce kinetic", stroke="#1f77b4", width=2),
                     vu.Series(label="twist kinetic", stroke="#d62728", width=2),
-                    vu.Series(label="strain", stroke="#2ca02c", width=1.5),
-                    vu.Series(label="gravity", stroke="#7f7f7f", width=1.5)),
+                    vu.Series(label="potential", stroke="#7f7f7f", width=1.5)),
             scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
         with gui.add_folder("Pendulum"):
             self.gui_e = gui.add_slider("Nut eccentricity [mm]", min=self.e_range[0], max=self.e_range[1], step=0.05,
@@ -400,7 +400,7 @@ class App:
         if len(cols[0]):
             t = cols[0]
             self.plot_motion.data = (t, cols[1], cols[2])
-            self.plot_energy.data = (t,) + tuple(c * 1e3 for c in cols[3:7])
+            self.plot_energy.data = (t,) + tuple(c * 1e3 for c in cols[3:6])
 
     # -- lifetime --------------------------------------------------------------------------------
     @property

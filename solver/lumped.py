@@ -1,0 +1,108 @@
+"""The lumped two-degree-of-freedom Wilberforce model (Berg & Marshall, Am. J. Phys. 59, 32 (1991); notes)::
+
+    m z'' + k z + K theta = 0,     I theta'' + delta theta + K z = 0
+
+with k, delta and K = K_z_theta the tangent stiffnesses of the loaded spring at the bob (identified
+from the FE model, :func:`solver.pendulum.tuning`), and m, I the bob's mass and axial inertia plus a
+third of the spring's own mass and axial inertia (the classical effective additions of a spring whose
+displacement grows linearly along it).
+
+>>> L = LumpedModel(m=1.0, I=1.0, k=4.0, delta=4.0, coupling=0.4)
+>>> [round(f * 2 * math.pi, 6) for f in L.frequencies]      # sqrt(4 - 0.4), sqrt(4 + 0.4)
+[1.897367, 2.097618]
+>>> L.exchange_fraction
+1.0
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LumpedModel:
+    m: float            # [kg] effective mass
+    I: float            # [kg m^2] effective axial inertia
+    k: float            # [N/m]
+    delta: float        # [N m/rad]
+    coupling: float     # K_z_theta [N/rad]
+
+    @property
+    def M(self) -> np.ndarray:
+        return np.diag([self.m, self.I])
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.k, self.coupling], [self.coupling, self.delta]])
+
+    @property
+    def uncoupled_frequencies(self) -> tuple[float, float]:
+        """(f_z, f_theta) [Hz] = sqrt(k/m), sqrt(delta/I) over 2 pi."""
+        return math.sqrt(self.k / self.m) / (2 * math.pi), math.sqrt(self.delta / self.I) / (2 * math.pi)
+
+    @property
+    def omegas(self) -> tuple[float, float]:
+        """(w-, w+) [rad/s] from the notes' closed form."""
+        wz2, wt2 = self.k / self.m, self.delta / self.I
+        c = self.coupling**2 / (self.m * self.I)
+        mid, r = 0.5 * (wz2 + wt2), math.sqrt(0.25 * (wz2 - wt2) ** 2 + c)
+        return math.sqrt(mid - r), math.sqrt(mid + r)
+
+    @property
+    def frequencies(self) -> tuple[float, float]:
+        return tuple(w / (2 * math.pi) for w in self.omegas)
+
+    @property
+    def mode_shapes(self) -> np.ndarray:
+        """Columns (z, theta) of the two normal modes (w-, w+), mass-normalized: phi^T M phi = 1."""
+        out = []
+        for w in self.omegas:
+            A = self.K - w * w * self.M
+            # null vector of the singular 2x2 matrix (take the better-conditioned row)
+            row = A[0] if abs(A[0]).sum() >= abs(A[1]).sum() else A[1]
+            v = np.array([-row[1], row[0]])
+            out.append(v / math.sqrt(v @ self.M @ v))
+        return np.column_stack(out)
+
+    @property
+    def beat_period(self) -> float:
+        """2 pi / (w+ - w-) [s]: from one maximum of the bouncing envelope to the next."""
+        wm, wp = self.omegas
+        return 2 * math.pi / (wp - wm)
+
+    @property
+    def exchange_fraction(self) -> float:
+        """The largest fraction of the energy that moves from bouncing into twisting (notes)."""
+        wz2, wt2 = self.k / self.m, self.delta / self.I
+        c4 = 4 * self.coupling**2 / (self.m * self.I)
+        return c4 / ((wz2 - wt2) ** 2 + c4)
+
+    @property
+    def tuning_inertia(self) -> float:
+        """The effective inertia with equal uncoupled frequencies: delta m / k."""
+        return self.delta * self.m / self.k
+
+    def simulate(self, t: np.ndarray, z0: float = 0.0, theta0: float = 0.0, zdot0: float = 0.0,
+                 thetadot0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(z(t), theta(t)) exactly, by modal superposition (instant for any t)."""
+        Phi = self.mode_shapes
+        w = np.array(self.omegas)
+        x0 = Phi.T @ self.M @ np.array([z0, theta0])          # modal coordinates (mass-normalized)
+        v0 = Phi.T @ self.M @ np.array([zdot0, thetadot0])
+        t = np.asarray(t, dtype=float)
+        eta = x0[:, None] * np.cos(w[:, None] * t) + (v0 / w)[:, None] * np.sin(w[:, None] * t)
+        z, th = Phi @ eta
+        return z, th
+
+
+def identify(model, tune) -> LumpedModel:
+    """The lumped model of an FE ``model`` (a :class:`solver.pendulum.Pendulum`) from its tangent
+    stiffnesses ``tune`` (:func:`solver.pendulum.tuning`) and a third of the wire's mass and inertia."""
+    mp = model.mass_properties
+    m_wire = model.beam.mass
+    R = model.params.spring.coil_radius
+    return LumpedModel(m=mp.mass + m_wire / 3, I=mp.Theta[2, 2] + m_wire * R**2 / 3,
+                       k=tune.k, delta=tune.delta, coupling=tune.coupling)

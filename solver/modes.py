@@ -1,0 +1,130 @@
+"""Normal modes of the pendulum linearized at its static equilibrium.
+
+At the equilibrium (q0, la0) the linearized equations of motion are ``M dq'' + K dq = W dla`` with
+``G dq = 0``, K = d(-h - f - W la)/dq at (q0, la0, u = 0) (geometric stiffness of the multipliers
+included). With a basis Z of the null space of G, dq = Z y gives ``Z^T M Z y'' + Z^T K Z y = 0``: the
+stiffness and mass projected onto the constraint manifold. The directors d1 carry no inertia (notes,
+item 8), so Z^T M Z is singular; Z^T K Z is positive definite at a stable equilibrium, and the modes
+follow from ``Z^T M Z y = mu Z^T K Z y`` with omega^2 = 1 / mu (the massless directions get mu = 0).
+
+Each mode is classified by where its kinetic energy is: the bob's vertical motion and its turn about
+the axis ("bounce-twist"), the bob's sideways motion and tilt ("swing"), or the wire itself ("spring").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from .pendulum import ALPHA, Z, Pendulum
+from .statics import StaticState
+
+
+@dataclass(frozen=True)
+class Mode:
+    frequency_hz: float
+    kind: str                 # "bounce-twist", "swing" or "spring"
+    bounce_share: float       # fraction of the mode's kinetic energy in the bob's vertical motion
+    twist_share: float        # ... in the bob's turn about the spring axis
+    swing_share: float        # ... in the bob's sideways motion and tilt
+    shape: np.ndarray         # dq (nq,), with M-norm 1
+
+    def to_json(self) -> dict:
+        return {"frequency_hz": self.frequency_hz, "kind": self.kind, "bounce_share": self.bounce_share,
+                "twist_share": self.twist_share, "swing_share": self.swing_share}
+
+
+class Linearization:
+    """K, M and the constraint Jacobian G of ``model`` at the static state ``eq``, and the null-space basis."""
+
+    def __init__(self, model: Pendulum, eq: StaticState):
+        system = model.system
+        self.model, self.eq = model, eq
+        nq = system.nq
+        zero = np.zeros(nq)
+        J = system.iteration_matrix(0.0, eq.q, zero, zero, eq.la, 0.0, 1.0, 0.0).toarray()
+        K = J[:nq, :nq]
+        self.K = 0.5 * (K + K.T)
+        self.asymmetry = float(np.abs(K - K.T).max() / np.abs(K).max())
+        self.M = system.M(0.0, eq.q).toarray()
+        self.G = system.g_q(0.0, eq.q).toarray()
+        self.Zb = sla.null_space(self.G)           # (nq, nq - rank G), orthonormal columns
+
+    def modes(self, count: int = 8, M: np.ndarray | None = None) -> list[Mode]:
+        """The ``count`` lowest modes, lowest first. ``M`` replaces the mass matrix (another bob on the
+        same equilibrium: the nuts change the inertia only, so K, G and Z stay)."""
+        Zb = self.Zb
+        if M is not None:
+            self.M = M
+        if not hasattr(self, "_Kr"):
+            self._Kr = Zb.T @ self.K @ Zb
+        Kr = self._Kr
+        Mr = Zb.T @ self.M @ Zb
+        n = Kr.shape[0]
+        count = min(count, n)
+        mu, Y = sla.eigh(0.5 * (Mr + Mr.T), 0.5 * (Kr + Kr.T), subset_by_index=[n - count, n - 1])
+        out = []
+        for j in np.argsort(-mu):
+            phi = Zb @ Y[:, j]
+            phi /= math.sqrt(phi @ self.M @ phi)
+            out.append(self._classify(float(1.0 / math.sqrt(mu[j]) / (2 * math.pi)), phi))
+        return out
+
+    def _classify(self, f: float, phi: np.ndarray) -> Mode:
+        """Kinetic-energy shares of the bob's coordinates in a mode with phi^T M phi = 1."""
+        model = self.model
+        b = model.bob.my_qDOF
+        Mb = self.M[np.ix_(b, b)]
+        pb = phi[b]
+        total = float(phi @ self.M @ phi)
+
+        def share(idx):
+            v = np.zeros(6)
+            v[idx] = pb[idx]
+            return float(v @ Mb @ v) / total
+
+        bounce, twist, swing = share([Z]), share([ALPHA]), share([0, 1, 4, 5])
+        kind = "bounce-twist" if bounce + twist >= 0.5 else ("swing" if swing >= 0.5 else "spring")
+        return Mode(f, kind, bounce, twist, swing, phi)
+
+
+def normal_modes(model: Pendulum, eq: StaticState, count: int = 8) -> list[Mode]:
+    return Linearization(model, eq).modes(count)
+
+
+def bounce_twist_pair(modes: list[Mode]) -> tuple[Mode, Mode]:
+    """The two modes with the largest bounce + twist shares, lower first (near a crossing with a swing
+    mode the classification alone may give fewer than two)."""
+    best = sorted(modes, key=lambda m: -(m.bounce_share + m.twist_share))[:2]
+    lo, hi = sorted(best, key=lambda m: m.frequency_hz)
+    return lo, hi
+
+
+def sweep(params, eccentricities, count: int = 6, progress=None) -> list[dict]:
+    """Bounce-twist frequencies against e from the FE linearization and from the lumped model (one
+    equilibrium, one stiffness: only the bob's inertia changes with e)."""
+    from .lumped import identify
+    from .pendulum import tuning
+
+    model = Pendulum(params)
+    eq = model.static_equilibrium()
+    lin = Linearization(model, eq)
+    tune = tuning(model, eq)
+    rows = []
+    for i, e in enumerate(eccentricities):
+        m_e = Pendulum(model.params.with_values(bob={"eccentricity": float(e)}))
+        lo, hi = bounce_twist_pair(lin.modes(count, M=m_e.system.M(0.0, eq.q).toarray()))
+        L = identify(m_e, tune)
+        fz, ft = L.uncoupled_frequencies
+        fl, fh = L.frequencies
+        rows.append({"eccentricity_mm": float(e) * 1e3, "inertia_zz_kgm2": float(m_e.mass_properties.Theta[2, 2]),
+                     "fe_lower_hz": lo.frequency_hz, "fe_upper_hz": hi.frequency_hz,
+                     "lumped_lower_hz": fl, "lumped_upper_hz": fh,
+                     "lumped_uncoupled_bounce_hz": fz, "lumped_uncoupled_twist_hz": ft,
+                     "lumped_exchange_fraction": L.exchange_fraction})
+        if progress:
+            progress(i + 1, len(eccentricities))
+    return rows

@@ -1,0 +1,154 @@
+"""Tuning the nuts for complete energy exchange, and launching normal modes.
+
+:func:`tune_nuts`: a first estimate from the linearization (the e whose inertia equalizes the
+uncoupled frequencies of the lumped model identified from the FE model), refined on the FE model by
+a bounded one-dimensional search on e that maximizes the fraction of energy moved from bouncing into
+twisting in short runs released from the equilibrium pulled down a little.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from .bob import eccentricity_for_inertia, mass_properties
+from .lumped import LumpedModel, identify
+from .params import Parameters
+from .pendulum import ALPHA, Z, Pendulum, Tuning, tuning
+from .simulation import Run, RunSettings, collect
+from .statics import StaticState
+
+PAPER_INERTIA_ZZ = 1.247e-4       # [kg m^2] the paper's bob (e = 7.75 mm)
+
+
+@dataclass
+class ExchangeRun:
+    eccentricity: float           # [m]
+    inertia_zz: float
+    exchange_fraction: float      # max over the run of E_twist / (E_bounce + E_twist)
+    beat_period: float | None     # [s] time from the release to the twist energy's first maximum, times 2
+    t_end: float
+
+
+def exchange_run(params: Parameters, eq: StaticState, e: float, lumped: LumpedModel, t_end: float,
+                 displacement: float = 5e-3, dt: float = 2.5e-3) -> ExchangeRun:
+    """Release the FE pendulum with eccentricity ``e`` from the equilibrium pulled down by
+    ``displacement`` and measure the energy moved into twisting: the energies of the uncoupled
+    oscillators, ``E_b = m z'^2/2 + k z^2/2`` and ``E_t = I alpha'^2/2 + delta alpha^2/2`` (lumped model's
+    m, I, k, delta), their ratio at its largest, and the time of that largest (half a beat)."""
+    model = Pendulum(params.with_values(bob={"eccentricity": e}))
+    run = Run(model, RunSettings(t_end=t_end, dt=dt, start="equilibrium", displacement=displacement), equilibrium=eq)
+    traj, err = collect(run)
+    if err is not None:
+        raise err
+    qb_eq = eq.q[model.bob.my_qDOF]
+    I_eff = lumped.I - mass_properties(params.bob).Theta[2, 2] + model.mass_properties.Theta[2, 2]
+    t = traj.t
+    z = traj.column("z") - qb_eq[Z]
+    a = traj.column("alpha") - qb_eq[ALPHA]
+    vz, va = np.gradient(z, t), np.gradient(a, t)
+    Eb = 0.5 * lumped.m * vz**2 + 0.5 * lumped.k * z**2
+    Et = 0.5 * I_eff * va**2 + 0.5 * lumped.delta * a**2
+    ratio = Et / np.maximum(Eb + Et, 1e-300)
+    # smooth over a carrier period: the split between the two uncoupled energies oscillates with it
+    n = max(1, int(round(1.0 / (lumped.frequencies[0] * (t[1] - t[0])))))
+    smooth = np.convolve(np.pad(ratio, (n, n), mode="edge"), np.ones(n) / n, mode="same")[n:-n]
+    j = int(np.argmax(smooth))
+    beat = 2 * t[j] if 0 < j < len(t) - n else None
+    return ExchangeRun(e, model.mass_properties.Theta[2, 2], float(smooth[j]), beat, t_end)
+
+
+@dataclass
+class TuneResult:
+    eccentricity: float                # [m]
+    inertia_zz: float                  # [kg m^2]
+    beat_period: float | None          # [s]
+    exchange_fraction: float
+    paper_inertia_zz: float
+    paper_exchange_fraction: float
+    estimate: float                    # [m] the linear estimate of e
+    lumped: LumpedModel
+    runs: list = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {"eccentricity_mm": self.eccentricity * 1e3, "inertia_zz_kgm2": self.inertia_zz,
+                "beat_period_s": self.beat_period, "exchange_fraction": self.exchange_fraction,
+                "paper_inertia_zz_kgm2": self.paper_inertia_zz, "paper_exchange_fraction": self.paper_exchange_fraction,
+                "estimate_eccentricity_mm": self.estimate * 1e3,
+                "lumped_exchange_fraction_at_paper_inertia": _lumped_at(self.lumped, self.paper_inertia_zz, self.inertia_zz),
+                "fe_runs": len(self.runs)}
+
+
+def _lumped_at(lumped: LumpedModel, inertia: float, ref: float) -> float:
+    from dataclasses import replace
+    return replace(lumped, I=lumped.I - ref + inertia).exchange_fraction
+
+
+def linear_estimate(model: Pendulum, tune: Tuning, lumped: LumpedModel) -> float | None:
+    """The e at which the lumped model's uncoupled frequencies are equal (the bob's share of the
+    effective tuning inertia)."""
+    I_bob = lumped.tuning_inertia - (lumped.I - model.mass_properties.Theta[2, 2])
+    return eccentricity_for_inertia(model.params.bob, I_bob)
+
+
+def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, xatol: float = 5e-5, max_runs: int = 8,
+              progress: Callable[[str], None] | None = None) -> TuneResult:
+    """Find the nut eccentricity of complete exchange (module docstring). ``window`` [m] bounds the
+    search around the linear estimate; ``xatol`` [m] is the search's tolerance on e."""
+    say = progress or (lambda msg: None)
+    model = Pendulum(params)
+    p = model.params
+    eq = model.static_equilibrium()
+    tune = tuning(model, eq)
+    lumped = identify(model, tune)
+    e0 = linear_estimate(model, tune, lumped)
+    if e0 is None:
+        raise ValueError("no nut position on the screw gives the tuning inertia")
+    lo_e, hi_e = p.bob.eccentricity_range
+    lo, hi = max(lo_e, e0 - window), min(hi_e, e0 + window)
+    t_short = 0.65 * lumped.beat_period          # half a beat at tune, with margin
+    say(f"linear estimate e = {e0 * 1e3:.3f} mm; searching [{lo * 1e3:.2f}, {hi * 1e3:.2f}] mm with {t_short:.1f} s FE runs")
+    runs: list[ExchangeRun] = []
+
+    def objective(e):
+        r = exchange_run(p, eq, float(e), lumped, t_short)
+        runs.append(r)
+        say(f"  e = {e * 1e3:.3f} mm: {100 * r.exchange_fraction:.2f} % of the energy moved into twisting")
+        return -r.exchange_fraction
+
+    res = minimize_scalar(objective, bounds=(lo, hi), method="bounded", options={"xatol": xatol, "maxiter": max_runs})
+    e_best = float(res.x)
+    # the tuned run over a whole beat: beat period and exchange; and the paper's inertia beside it
+    t_long = 1.2 * lumped.beat_period
+    final = exchange_run(p, eq, e_best, lumped, t_long)
+    e_paper = eccentricity_for_inertia(p.bob, PAPER_INERTIA_ZZ)
+    paper = exchange_run(p, eq, e_paper, lumped, t_long)
+    runs += [final, paper]
+    say(f"tuned e = {e_best * 1e3:.3f} mm: {100 * final.exchange_fraction:.2f} %; "
+        f"paper inertia (e = {e_paper * 1e3:.2f} mm): {100 * paper.exchange_fraction:.2f} %")
+    return TuneResult(e_best, final.inertia_zz, final.beat_period, final.exchange_fraction, PAPER_INERTIA_ZZ,
+                      paper.exchange_fraction, e0, lumped, runs)
+
+
+def mode_start(lumped: LumpedModel, which: int, amplitude: float = 0.02) -> tuple[float, float]:
+    """(displacement [m] pulled down, twist [rad]) that release the pendulum along normal mode
+    ``which`` (0: the lower, 1: the upper) of the lumped model, with ``amplitude`` of vertical motion."""
+    phi = lumped.mode_shapes[:, which]
+    s = amplitude / abs(phi[0])
+    z, th = s * phi
+    if z > 0:                      # release pulled down: z < 0
+        z, th = -z, -th
+    return float(-z), float(th)
+
+
+def modal_energies(lumped: LumpedModel, z: np.ndarray, theta: np.ndarray, zdot: np.ndarray, thetadot: np.ndarray) -> np.ndarray:
+    """(2, n) energies in the lumped model's two normal modes of a motion (z, theta) about the equilibrium."""
+    Phi = lumped.mode_shapes
+    w = np.array(lumped.omegas)
+    inv = np.linalg.inv(Phi)
+    eta = inv @ np.vstack([z, theta])
+    etad = inv @ np.vstack([zdot, thetadot])
+    return 0.5 * (etad**2 + (w[:, None] * eta) ** 2)
