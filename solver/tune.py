@@ -8,7 +8,7 @@ twisting in short runs released from the equilibrium pulled down a little.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -71,6 +71,7 @@ class TuneResult:
     paper_exchange_fraction: float
     estimate: float                    # [m] the linear estimate of e
     lumped: LumpedModel
+    lumped_paper_exchange_fraction: float
     runs: list = field(default_factory=list)
 
     def to_json(self) -> dict:
@@ -78,13 +79,8 @@ class TuneResult:
                 "beat_period_s": self.beat_period, "exchange_fraction": self.exchange_fraction,
                 "paper_inertia_zz_kgm2": self.paper_inertia_zz, "paper_exchange_fraction": self.paper_exchange_fraction,
                 "estimate_eccentricity_mm": self.estimate * 1e3,
-                "lumped_exchange_fraction_at_paper_inertia": _lumped_at(self.lumped, self.paper_inertia_zz, self.inertia_zz),
+                "lumped_exchange_fraction_at_paper_inertia": self.lumped_paper_exchange_fraction,
                 "fe_runs": len(self.runs)}
-
-
-def _lumped_at(lumped: LumpedModel, inertia: float, ref: float) -> float:
-    from dataclasses import replace
-    return replace(lumped, I=lumped.I - ref + inertia).exchange_fraction
 
 
 def linear_estimate(model: Pendulum, tune: Tuning, lumped: LumpedModel) -> float | None:
@@ -129,8 +125,9 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, xatol: f
     runs += [final, paper]
     say(f"tuned e = {e_best * 1e3:.3f} mm: {100 * final.exchange_fraction:.2f} %; "
         f"paper inertia (e = {e_paper * 1e3:.2f} mm): {100 * paper.exchange_fraction:.2f} %")
+    lumped_paper = replace(lumped, I=lumped.I - model.mass_properties.Theta[2, 2] + PAPER_INERTIA_ZZ)
     return TuneResult(e_best, final.inertia_zz, final.beat_period, final.exchange_fraction, PAPER_INERTIA_ZZ,
-                      paper.exchange_fraction, e0, lumped, runs)
+                      paper.exchange_fraction, e0, lumped, lumped_paper.exchange_fraction, runs)
 
 
 def mode_start(lumped: LumpedModel, which: int, amplitude: float = 0.02) -> tuple[float, float]:

@@ -160,3 +160,28 @@ def test_record_toggle_writes_the_frames_being_shown(tmp_path, statics):
     assert len(times) >= len(shown) >= 1, "every frame shown while recording is in the file"
     assert np.all(np.diff(times) > 0)
     assert subprocess.run([rerun_executable(), "rrd", "verify", str(path)], capture_output=True).returncode == 0
+
+
+def test_mode_buttons_launch_along_the_lumped_mode_shapes(statics):
+    app = App(PARAMS, port=0, log=lambda msg: None, statics=statics)
+    try:
+        deadline = time.monotonic() + 60
+        while app.gui_mode_lo.disabled and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not app.gui_mode_lo.disabled, "the tuning (and so the lumped model) was never computed"
+        L = app._lumped()
+        for which in (0, 1):
+            gen = app.launch_mode(which, amplitude=0.02)
+            live = app.session.live
+            assert gen == app.session.generation and live.start == "equilibrium"
+            phi = L.mode_shapes[:, which]
+            assert abs(live.displacement - 0.02) < 1e-12
+            assert abs(live.twist / -live.displacement - phi[1] / phi[0]) < 1e-9 * abs(phi[1] / phi[0])
+            assert app.gui_disp.value == 20.0
+        # the avoided-crossing plot marks the current e on the lower and upper branch
+        es, lo, hi = app.plot_crossing.data[0], app.plot_crossing.data[5], app.plot_crossing.data[6]
+        j = np.flatnonzero(np.isfinite(lo))
+        assert len(j) == 1 and abs(es[j[0]] - PARAMS.bob.eccentricity * 1e3) <= 0.125
+        assert hi[j[0]] > lo[j[0]]
+    finally:
+        app.stop()

@@ -97,6 +97,8 @@ class App:
         self._stop = threading.Event()
         self._last_frame: Frame | None = None
         self._bob_e = None
+        self._initial = None               # (z - z_eq, alpha - alpha_eq) at t = 0 of the run shown
+        self._crossing = None
         self._build_scene()
         self._build_gui()
         self._player = threading.Thread(target=self._play, name="wilberviz-player", daemon=True)
@@ -175,6 +177,29 @@ class App:
             self.gui_play = gui.add_button("Pause")
             self.gui_restart = gui.add_button("Restart")
             self.gui_speed = gui.add_dropdown("Speed", SPEEDS, initial_value="1x")
+        with gui.add_folder("Normal modes", expand_by_default=False):
+            self.gui_modes_info = gui.add_markdown("Lumped 2-DOF model (Berg & Marshall) with the FE model's "
+                                                   "stiffnesses: computing...")
+            self.gui_mode_lo = gui.add_button("Launch lower mode", disabled=True)
+            self.gui_mode_hi = gui.add_button("Launch upper mode", disabled=True)
+            self.plot_lumped = gui.add_uplot(
+                data=(np.zeros(0),) * 5, title="FE model (solid) and lumped model (dashed)", aspect=2.0,
+                series=(vu.Series(label="t [s]"),
+                        vu.Series(label="FE displacement [mm]", stroke="#1f77b4", width=2),
+                        vu.Series(label="lumped", stroke="#1f77b4", width=1.5, dash=(6, 4)),
+                        vu.Series(label="FE twist [deg]", stroke="#d62728", width=2),
+                        vu.Series(label="lumped", stroke="#d62728", width=1.5, dash=(6, 4))),
+                scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
+            self.plot_crossing = gui.add_uplot(
+                data=(np.zeros(0),) * 7, title="normal frequencies [Hz] against e [mm]: the avoided crossing",
+                aspect=1.6,
+                series=(vu.Series(label="e [mm]"), vu.Series(label="lower", stroke="#1f77b4", width=2),
+                        vu.Series(label="upper", stroke="#d62728", width=2),
+                        vu.Series(label="bounce alone", stroke="#7f7f7f", width=1, dash=(4, 4)),
+                        vu.Series(label="twist alone", stroke="#bcbd22", width=1, dash=(4, 4)),
+                        vu.Series(label="now", stroke="#000000", width=0, points={"show": True, "size": 9}),
+                        vu.Series(label="now", stroke="#000000", width=0, points={"show": True, "size": 9})),
+                scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
         with gui.add_folder("View", expand_by_default=False):
             self.gui_thickness = gui.add_slider("Wire thickness (projector)", min=1.0, max=6.0, step=0.5, initial_value=1.0)
             self.gui_detail = gui.add_dropdown("Spring detail", tuple(DETAIL), initial_value="normal")
@@ -214,6 +239,9 @@ class App:
             self.gui_e.value = round(tune.eccentricity * 1e3, 2)
             self._pending = None
             self.restart(eccentricity=tune.eccentricity)
+
+        self.gui_mode_lo.on_click(lambda event: self.launch_mode(0))
+        self.gui_mode_hi.on_click(lambda event: self.launch_mode(1))
 
         @self.gui_play.on_click
         def _(event) -> None:
@@ -269,6 +297,68 @@ class App:
         if tune.eccentricity is not None:
             self.gui_tune.disabled = False
             self.gui_tune.hint = f"Set e = {tune.eccentricity * 1e3:.2f} mm (I_zz = {tune.inertia_zz:.4e} kg m^2) and restart"
+        self.gui_mode_lo.disabled = self.gui_mode_hi.disabled = False
+        self._update_crossing()
+
+    def launch_mode(self, which: int, amplitude: float = 0.02) -> int | None:
+        """Restart released along normal mode ``which`` (0 lower, 1 upper) of the lumped model, pulled
+        down by ``amplitude``: the pendulum then bounces and twists without exchanging energy."""
+        from solver.tune import mode_start
+
+        lumped = self._lumped()
+        if lumped is None:
+            self.notify("Normal modes", "the stiffnesses are still being computed; try again in a moment")
+            return None
+        disp, twist = mode_start(lumped, which, amplitude=amplitude)
+        self.gui_start.value = "pull down from equilibrium"
+        self.gui_disp.value, self.gui_twist.value = round(disp * 1e3, 1), round(math.degrees(twist), 1)
+        self._pending = None
+        return self.restart(start="equilibrium", displacement=disp, twist=twist)
+
+    def _lumped(self, params: Parameters | None = None):
+        """The lumped model of the current (or given) parameters, once the tuning is known."""
+        from solver.lumped import identify
+        from solver.pendulum import Pendulum
+
+        params = params or self.session.params
+        tune = self.session.statics.cached_tuning(params)
+        if tune is None:
+            return None
+        key = (params.bob.eccentricity, id(tune))
+        if getattr(self, "_lumped_key", None) != key:
+            self._lumped_key, self._lumped_model = key, identify(Pendulum(params), tune)
+        return self._lumped_model
+
+    def _update_crossing(self) -> None:
+        """The lumped model's normal and uncoupled frequencies over the screw, the current e marked."""
+        from dataclasses import replace as dc_replace
+
+        from solver.bob import mass_properties
+
+        L = self._lumped()
+        if L is None:
+            return
+        p = self.session.params
+        if getattr(self, "_crossing", None) is None:
+            lo, hi = self.e_range
+            es = np.arange(lo, hi + 1e-9, 0.25)
+            I_bob = mass_properties(p.bob).Theta[2, 2]
+            rows = []
+            for e in es:
+                I_e = mass_properties(p.with_values(bob={"eccentricity": e * 1e-3}).bob).Theta[2, 2]
+                Le = dc_replace(L, I=L.I - I_bob + I_e)
+                rows.append(Le.frequencies + Le.uncoupled_frequencies)
+            self._crossing = (es, np.array(rows))
+        es, f = self._crossing
+        j = int(np.argmin(np.abs(es - p.bob.eccentricity * 1e3)))
+        now_lo, now_hi = np.full(len(es), np.nan), np.full(len(es), np.nan)
+        now_lo[j], now_hi[j] = f[j, 0], f[j, 1]
+        self.plot_crossing.data = (es, f[:, 0], f[:, 1], f[:, 2], f[:, 3], now_lo, now_hi)
+        fl, fh = L.frequencies
+        self.gui_modes_info.content = (
+            f"Lumped model at e = {p.bob.eccentricity * 1e3:.2f} mm: modes {fl:.4f} and {fh:.4f} Hz, beat "
+            f"{L.beat_period:.1f} s, at most {100 * L.exchange_fraction:.0f} % of the energy moves into twisting. "
+            "A launched mode bounces and twists without exchanging energy.")
 
     def notify(self, title: str, body: str, error: bool = False, client=None) -> None:
         self.log(f"{title}: {body}")
@@ -288,6 +378,8 @@ class App:
             self.notify("Not restarted", str(exc), error=True)
             return None
         self.history.clear()
+        self._initial = None
+        self._update_crossing()
         self.log(f"restart {gen}: eccentricity {params.bob.eccentricity * 1e3:.2f} mm, start {live.start}, "
                  f"displacement {live.displacement * 1e3:g} mm, twist {math.degrees(live.twist):g} deg")
         if self._recorder is not None:
@@ -353,6 +445,8 @@ class App:
         if frames and w.generation == gen:
             for f in frames:
                 self.history.add(f, w.z_eq, w.alpha_eq, w.E_eq)
+                if f.step == 0:
+                    self._initial = (f.bob[2] - w.z_eq, f.bob[3] - w.alpha_eq)
                 if self._recorder is not None and self._record_gen == gen:
                     self._recorder(f)
             f = frames[-1]
@@ -401,6 +495,10 @@ class App:
             t = cols[0]
             self.plot_motion.data = (t, cols[1], cols[2])
             self.plot_energy.data = (t,) + tuple(c * 1e3 for c in cols[3:6])
+            L = self._lumped()
+            if L is not None and self._initial is not None:
+                z_l, th_l = L.simulate(t, z0=self._initial[0], theta0=self._initial[1])
+                self.plot_lumped.data = (t, cols[1], z_l * 1e3, cols[2], np.degrees(th_l))
 
     # -- lifetime --------------------------------------------------------------------------------
     @property
