@@ -116,8 +116,8 @@ class App:
         self.spring_handle = None
         self._rebuild_tube("normal")
         cam = self.server.initial_camera
-        cam.position = (0.42, -0.55, -0.08)      # the whole pendulum, clamp to floor, at start
-        cam.look_at = (0.0, 0.0, -0.2)
+        cam.position = (0.34, -0.44, -0.06)      # the whole pendulum, clamp to bob, at start
+        cam.look_at = (0.0, 0.0, -0.17)
         cam.up = (0.0, 0.0, 1.0)
 
     def _rebuild_tube(self, detail: str) -> None:
@@ -157,11 +157,14 @@ class App:
                     vu.Series(label="twist [deg]", stroke="#d62728", width=2)),
             scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
         self.plot_energy = gui.add_uplot(
-            data=(np.zeros(0),) * 4, title="energy [mJ]: bob's kinetic, and potential (strain + gravity) above equilibrium",
+            data=(np.zeros(0),) * 6, title="energy [mJ]: bouncing and twisting, the bob's kinetic, potential",
             aspect=2.0,
-            series=(vu.Series(label="t [s]"), vu.Series(label="bounce kinetic", stroke="#1f77b4", width=2),
-                    vu.Series(label="twist kinetic", stroke="#d62728", width=2),
-                    vu.Series(label="potential", stroke="#7f7f7f", width=1.5)),
+            series=(vu.Series(label="t [s]"),
+                    vu.Series(label="bouncing", stroke="#0b3d91", width=3),
+                    vu.Series(label="twisting", stroke="#b30000", width=3),
+                    vu.Series(label="bounce kinetic", stroke="#8fb8e8", width=1),
+                    vu.Series(label="twist kinetic", stroke="#f0a0a0", width=1),
+                    vu.Series(label="potential (strain + gravity)", stroke="#9a9a9a", width=1)),
             scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
         with gui.add_folder("Pendulum"):
             self.gui_e = gui.add_slider("Nut eccentricity [mm]", min=self.e_range[0], max=self.e_range[1], step=0.05,
@@ -494,7 +497,14 @@ class App:
         if len(cols[0]):
             t = cols[0]
             self.plot_motion.data = (t, cols[1], cols[2])
-            self.plot_energy.data = (t,) + tuple(c * 1e3 for c in cols[3:6])
+            tune = s.statics.cached_tuning(s.params)
+            if tune is not None:
+                # the uncoupled oscillators' energies: m z'^2/2 + k z^2/2 and I alpha'^2/2 + delta alpha^2/2
+                Eb = cols[3] + 0.5 * tune.k * (cols[1] * 1e-3) ** 2
+                Et = cols[4] + 0.5 * tune.delta * np.radians(cols[2]) ** 2
+            else:
+                Eb = Et = np.full(len(t), np.nan)
+            self.plot_energy.data = (t,) + tuple(c * 1e3 for c in (Eb, Et, cols[3], cols[4], cols[5]))
             L = self._lumped()
             if L is not None and self._initial is not None:
                 z_l, th_l = L.simulate(t, z0=self._initial[0], theta0=self._initial[1])
