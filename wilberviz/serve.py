@@ -276,7 +276,8 @@ class App:
             else:
                 self.stop_recording()
 
-        threading.Thread(target=self._compute_tuning, name="wilberviz-tuning", daemon=True).start()
+        self._tuning_thread = threading.Thread(target=self._compute_tuning, name="wilberviz-tuning", daemon=True)
+        self._tuning_thread.start()
 
     def _clamped(self, handle, rng, name, unit, event) -> float:
         """The handle's value, clamped to ``rng`` with a visible message if it was outside."""
@@ -519,6 +520,7 @@ class App:
         """Stop the player, the worker, any recording and the server (its port is free afterwards)."""
         self._stop.set()
         self._player.join(5.0)
+        self._tuning_thread.join(30.0)
         self.session.stop()
         self.stop_recording(quiet=True)
         self.server.stop()
