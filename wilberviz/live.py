@@ -190,6 +190,7 @@ class LiveSession:
         self.waiting = False         # True while the clock waits for the worker
         self.generation = 0
         self._lock = threading.Lock()
+        self._retired: list[Worker] = []     # stopped workers that may still finish a static solve
         self.worker = self._spawn()
 
     def _spawn(self) -> Worker:
@@ -205,6 +206,7 @@ class LiveSession:
         live.validate()
         with self._lock:
             self.worker.stop()
+            self._retired = [w for w in self._retired if w.is_alive()] + [self.worker]
             self.params, self.live = params, live
             self.generation += 1
             self.t = 0.0
@@ -243,4 +245,6 @@ class LiveSession:
         return gen, frames
 
     def stop(self) -> None:
-        self.worker.stop(join=True)
+        """Stop the current worker and wait for every worker this session started."""
+        for w in self._retired + [self.worker]:
+            w.stop(join=True, timeout=30.0)

@@ -96,6 +96,7 @@ class App:
         self._record_gen = -1
         self._stop = threading.Event()
         self._last_frame: Frame | None = None
+        self._scene_lock = threading.Lock()
         self._bob_e = None
         self._initial = None               # (z - z_eq, alpha - alpha_eq) at t = 0 of the run shown
         self._crossing = None
@@ -121,6 +122,10 @@ class App:
         cam.up = (0.0, 0.0, 1.0)
 
     def _rebuild_tube(self, detail: str) -> None:
+        with self._scene_lock:          # the player must not push vertices of the old tube into the new one
+            self._new_tube(detail)
+
+    def _new_tube(self, detail: str) -> None:
         per_element, sides = DETAIL[detail]
         d = self.session.params.discretization
         self.sampler = SpringSampler(Mesh(d.elements, d.degree), per_element)
@@ -266,8 +271,9 @@ class App:
 
         @self.gui_stripe.on_update
         def _(event) -> None:
-            self._bob_e = None
-            self._set_bob_mesh(self.session.params)
+            with self._scene_lock:
+                self._bob_e = None
+                self._set_bob_mesh(self.session.params)
 
         @self.gui_record.on_update
         def _(event) -> None:
@@ -462,15 +468,16 @@ class App:
             self._update_readouts(w)
 
     def _show(self, frame: Frame, params: Parameters) -> None:
-        self._set_bob_mesh(params)
-        self._last_frame = frame
-        verts = self._tube_vertices(frame)
         x, y, z, a, b, g = frame.bob
         qx, qy, qz, qw = quaternion_xyzw(a, b, g)
-        with self.server.atomic():
-            self.spring_handle.vertices = verts
-            self.bob_frame.position = (x, y, z)
-            self.bob_frame.wxyz = (qw, qx, qy, qz)
+        with self._scene_lock:
+            self._set_bob_mesh(params)
+            self._last_frame = frame
+            verts = self._tube_vertices(frame)
+            with self.server.atomic():
+                self.spring_handle.vertices = verts
+                self.bob_frame.position = (x, y, z)
+                self.bob_frame.wxyz = (qw, qx, qy, qz)
         self.server.flush()
 
     def _update_readouts(self, w) -> None:
