@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 from scipy.optimize import minimize_scalar
+from scipy.signal import find_peaks
 
 from .bob import eccentricity_for_inertia, mass_properties
 from .lumped import LumpedModel, identify
@@ -29,7 +30,7 @@ class ExchangeRun:
     eccentricity: float           # [m]
     inertia_zz: float
     exchange_fraction: float      # max over the run of E_twist / (E_bounce + E_twist)
-    beat_period: float | None     # [s] time from the release to the twist energy's first maximum, times 2
+    beat_period: float | None     # [s] twice the time from the release to the twist share's first maximum
     t_end: float
 
 
@@ -56,9 +57,9 @@ def exchange_run(params: Parameters, eq: StaticState, e: float, lumped: LumpedMo
     # smooth over a carrier period: the split between the two uncoupled energies oscillates with it
     n = max(1, int(round(1.0 / (lumped.frequencies[0] * (t[1] - t[0])))))
     smooth = np.convolve(np.pad(ratio, (n, n), mode="edge"), np.ones(n) / n, mode="same")[n:-n]
-    j = int(np.argmax(smooth))
-    beat = 2 * t[j] if 0 < j < len(t) - n else None
-    return ExchangeRun(e, model.mass_properties.Theta[2, 2], float(smooth[j]), beat, t_end)
+    peaks, _ = find_peaks(smooth[: len(t) - n], prominence=0.1 * np.ptp(smooth))
+    beat = 2 * float(t[peaks[0]]) if len(peaks) else None      # release at a bounce maximum: first twist max = T/2
+    return ExchangeRun(e, model.mass_properties.Theta[2, 2], float(smooth.max()), beat, t_end)
 
 
 @dataclass

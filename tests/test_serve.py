@@ -126,6 +126,14 @@ def test_app_serves_restarts_and_frees_its_port_on_stop(statics):
         while not any(g == gen for g, _ in app.shown) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert any(g == gen for g, _ in app.shown)
+        said = []
+        app.log = said.append
+        app.gui_e.value = 55.0        # a typed value beyond the slider's range: its callback clamps it
+        deadline = time.monotonic() + 10
+        while app.gui_e.value != app.e_range[1] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert app.gui_e.value == app.e_range[1]
+        assert any("nut eccentricity = 55 mm must lie in [3, 30] mm: set to 30 mm" in m for m in said), said
     finally:
         app.stop()
     s = socket.socket()
