@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 
+import numba as nb
 import numpy as np
 import scipy.sparse as sp
 
@@ -103,19 +104,31 @@ class Part:
         return None
 
 
+@nb.njit(cache=True)
+def _rotate_triples(x, triples, R, transpose):
+    y = x.copy()
+    for k in range(triples.shape[0]):
+        i0, i1, i2 = triples[k, 0], triples[k, 1], triples[k, 2]
+        v0, v1, v2 = x[i0], x[i1], x[i2]
+        for a, i in ((0, i0), (1, i1), (2, i2)):
+            if transpose:
+                y[i] = R[k, 0, a] * v0 + R[k, 1, a] * v1 + R[k, 2, a] * v2
+            else:
+                y[i] = R[k, a, 0] * v0 + R[k, a, 1] * v1 + R[k, a, 2] * v2
+    return y
+
+
 class Corotation:
     """x -> P x and P^T x for P = blockdiag of rotations on index triples (identity elsewhere)."""
 
     def __init__(self, triples: np.ndarray, R: np.ndarray):
-        self.triples, self.R = triples, R
+        self.triples = np.ascontiguousarray(triples, dtype=np.int64)
+        self.R = np.ascontiguousarray(R, dtype=np.float64)
 
     def apply(self, x: np.ndarray, transpose: bool = False) -> np.ndarray:
         if not len(self.triples):
             return x
-        y = x.copy()
-        v = x[self.triples]
-        y[self.triples] = np.einsum("kji,kj->ki" if transpose else "kij,kj->ki", self.R, v)
-        return y
+        return _rotate_triples(np.ascontiguousarray(x, dtype=np.float64), self.triples, self.R, transpose)
 
 
 class System:
