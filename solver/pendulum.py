@@ -128,6 +128,7 @@ class Tuning:
 
 
 def tuning(model: Pendulum, eq: StaticState) -> Tuning:
+    """:class:`Tuning` of ``model`` at its equilibrium ``eq`` (four pulled or turned static solves)."""
     Kt = tangent_stiffness(model, eq)
     k, delta = float(Kt[0, 0]), float(Kt[1, 1])
     coupling = 0.5 * float(Kt[0, 1] + Kt[1, 0])

@@ -142,8 +142,11 @@ class Run:
         row = np.r_[s.t, qb, [E[k] for k in ENERGY_KEYS], s.iterations]
         return row, E
 
-    def frames(self, every: int | None = None, stop: Callable[[], bool] | None = None) -> Iterator[tuple[np.ndarray, float, Frame | None]]:
-        """Yield (step row, constraint residual, frame or None) for t = 0 and every step after it."""
+    def frames(self, every: int | None = None, stop: Callable[[], bool] | None = None,
+               rows: bool = True) -> Iterator[tuple[np.ndarray | None, float, Frame | None]]:
+        """Yield (step row, constraint residual, frame or None) for t = 0 and every step after it.
+        With ``rows=False`` (a viewer that needs frames only) the row is None between frames and the
+        energies are evaluated at the frames only."""
         model, st = self.model, self.settings
         every = every or st.frame_every
         s = self.state0
@@ -153,9 +156,13 @@ class Run:
                 if stop is not None and stop():
                     return
                 s = self.integrator.step(s)
+            at_frame = n % every == 0
+            if not (rows or at_frame):
+                yield None, s.residual, None
+                continue
             row, E = self.record(s)
             frame = None
-            if n % every == 0:
+            if at_frame:
                 frame = Frame(n, s.t, row[1:7].copy(), s.q[beam].reshape(-1, 12).copy(), E, s.iterations,
                               s.residual, self.z_equilibrium)
             yield row, s.residual, frame

@@ -129,7 +129,7 @@ class Worker(threading.Thread):
             run = Run(model, self.live.run_settings(), equilibrium=eq)
             self.status = "running"
             tick = time.perf_counter()
-            for _row, _res, frame in run.frames(stop=self._halt.is_set):
+            for _row, _res, frame in run.frames(stop=self._halt.is_set, rows=False):
                 if frame is None:
                     continue
                 self.compute_seconds += time.perf_counter() - tick
