@@ -115,7 +115,7 @@ class Discretization:
 
     elements: int = 128
     degree: int = 3
-    min_elements_per_coil: float = 4.0
+    min_elements_per_coil: float = 5.0   # with 4 (80 elements) the load stepping to the full weight stalls at 57 %
 
     def validate(self, coils: float) -> None:
         if not isinstance(self.degree, int) or isinstance(self.degree, bool) or not 2 <= self.degree <= 5:

@@ -76,9 +76,10 @@ class StaticSolver:
         nq = self.sys.nq
         step = np.inf
         for it in range(self.max_iter + 1):
-            R, g = self.residual(q, la)
-            fr = float(np.abs(R * self.row_scale).max())
-            gr = float(np.abs(g).max()) if len(g) else 0.0
+            with np.errstate(over="ignore", invalid="ignore"):     # a diverging iterate is caught just below
+                R, g = self.residual(q, la)
+                fr = float(np.abs(R * self.row_scale).max())
+                gr = float(np.abs(g).max()) if len(g) else 0.0
             if not (np.isfinite(fr) and np.isfinite(gr)):
                 raise ConvergenceError(f"static Newton produced NaN at load {self.sys.load:.4g}")
             if gr <= self.gtol and (fr <= self.rtol * self.force_scale or

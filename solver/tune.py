@@ -131,11 +131,15 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, xatol: f
                       paper.exchange_fraction, e0, lumped, lumped_paper.exchange_fraction, runs)
 
 
-def mode_start(lumped: LumpedModel, which: int, amplitude: float = 0.02) -> tuple[float, float]:
+def mode_start(lumped: LumpedModel, which: int, amplitude: float = 0.02,
+               max_twist: float | None = None) -> tuple[float, float]:
     """(displacement [m] pulled down, twist [rad]) that release the pendulum along normal mode
-    ``which`` (0: the lower, 1: the upper) of the lumped model, with ``amplitude`` of vertical motion."""
+    ``which`` (0: the lower, 1: the upper) of the lumped model, with ``amplitude`` of vertical motion,
+    or less where the twist would exceed ``max_twist`` [rad]."""
     phi = lumped.mode_shapes[:, which]
     s = amplitude / abs(phi[0])
+    if max_twist is not None:
+        s = min(s, max_twist / abs(phi[1]))
     z, th = s * phi
     if z > 0:                      # release pulled down: z < 0
         z, th = -z, -th

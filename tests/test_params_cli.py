@@ -37,7 +37,7 @@ def test_toml_overrides_and_validation(tmp_path):
 @pytest.mark.parametrize("args, names", [
     (["--eccentricity", "-3"], ["--eccentricity", "[2.9625, 30.0375] mm"]),
     (["--eccentricity", "31"], ["--eccentricity", "[2.9625, 30.0375] mm"]),
-    (["--elements", "0"], ["--elements", "[80, 4096]"]),
+    (["--elements", "0"], ["--elements", "[100, 4096]"]),
 ])
 def test_bad_command_line_input_is_one_line_with_exit_code_2(args, names):
     r = run("info", *args)

@@ -15,7 +15,7 @@ from wilberviz.record import rerun_executable
 from wilberviz.live import LiveError, LiveSession, LiveSettings, Statics
 from wilberviz.serve import App, PortBusy
 
-PARAMS = Parameters().with_values(discretization={"elements": 96})     # a small model: fast
+PARAMS = Parameters().with_values(discretization={"elements": 100})    # the smallest valid model: fast
 
 
 @pytest.fixture(scope="module")
@@ -183,9 +183,10 @@ def test_mode_buttons_launch_along_the_lumped_mode_shapes(statics):
             live = app.session.live
             assert gen == app.session.generation and live.start == "equilibrium"
             phi = L.mode_shapes[:, which]
-            assert abs(live.displacement - 0.02) < 1e-12
+            assert 0 < live.displacement <= 0.02 + 1e-12 and abs(live.twist) <= 0.6 + 1e-12
+            assert abs(live.displacement - 0.02) < 1e-12 or abs(abs(live.twist) - 0.6) < 1e-12, "not the largest start"
             assert abs(live.twist / -live.displacement - phi[1] / phi[0]) < 1e-9 * abs(phi[1] / phi[0])
-            assert app.gui_disp.value == 20.0
+            assert app.gui_disp.value == round(live.displacement * 1e3, 1)
         # the avoided-crossing plot marks the current e on the lower and upper branch
         es, lo, hi = app.plot_crossing.data[0], app.plot_crossing.data[5], app.plot_crossing.data[6]
         j = np.flatnonzero(np.isfinite(lo))

@@ -310,16 +310,17 @@ class App:
         self.gui_mode_lo.disabled = self.gui_mode_hi.disabled = False
         self._update_crossing()
 
-    def launch_mode(self, which: int, amplitude: float = 0.02) -> int | None:
+    def launch_mode(self, which: int, amplitude: float = 0.02, max_twist: float = 0.6) -> int | None:
         """Restart released along normal mode ``which`` (0 lower, 1 upper) of the lumped model, pulled
-        down by ``amplitude``: the pendulum then bounces and twists without exchanging energy."""
+        down by ``amplitude`` (less if the twist would exceed ``max_twist`` [rad]: a small-amplitude
+        mode): the pendulum then bounces and twists without exchanging energy."""
         from solver.tune import mode_start
 
         lumped = self._lumped()
         if lumped is None:
             self.notify("Normal modes", "the stiffnesses are still being computed; try again in a moment")
             return None
-        disp, twist = mode_start(lumped, which, amplitude=amplitude)
+        disp, twist = mode_start(lumped, which, amplitude=amplitude, max_twist=max_twist)
         self.gui_start.value = "pull down from equilibrium"
         self.gui_disp.value, self.gui_twist.value = round(disp * 1e3, 1), round(math.degrees(twist), 1)
         self._pending = None
