@@ -68,7 +68,14 @@ def test_the_clock_never_runs_past_the_newest_finished_frame(statics):
         assert s.t <= s.worker.t_computed + 1e-12
         s.playing = False
         t_paused = s.t
-        assert play(s, 0.5) == [] and s.t == t_paused, "a paused clock moved"
+        assert play(s, 4.0) == [] and s.t == t_paused, "a paused clock moved"
+        banked = s.buffered()
+        assert banked > 0.5, f"the solver did not compute ahead while paused ({banked:.2f} s)"
+        s.playing = True
+        s.set_rate(1.0)
+        for _ in range(8):                      # 0.4 s of wall time from the banked frames: no waiting
+            s.advance(0.05)
+        assert abs(s.t - (t_paused + 0.4)) < 1e-9 and not s.waiting
     finally:
         s.stop()
 

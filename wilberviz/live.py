@@ -34,6 +34,8 @@ LIVE_DT = 2.5e-3           # [s] see benchmarks/live.py: the bob's path stays wi
 DISPLACEMENT_RANGE = (-0.06, 0.12)     # [m] pulled down (+) or pushed up (-) from the equilibrium
 TWIST_RANGE = (-math.pi, math.pi)      # [rad]
 RATES = (0.25, 4.0)
+AHEAD = 60.0               # [s] of simulated time buffered at most (~0.8 MB per second at 128 elements):
+                           # while the lecturer pauses, the solver banks up to a minute of real-time playback
 
 
 class LiveError(ValueError):
@@ -102,7 +104,7 @@ class Worker(threading.Thread):
     consumer's clock. ``status`` is "preparing", "running", "finished", "stopped" or "failed"
     (then ``error`` holds the one-line reason)."""
 
-    def __init__(self, generation: int, params: Parameters, live: LiveSettings, statics: Statics, ahead: float = 6.0):
+    def __init__(self, generation: int, params: Parameters, live: LiveSettings, statics: Statics, ahead: float = AHEAD):
         super().__init__(name=f"wilberviz-worker-{generation}", daemon=True)
         self.generation, self.params, self.live, self.statics, self.ahead = generation, params, live, statics, ahead
         self.status, self.error = "preparing", None
@@ -179,7 +181,7 @@ class Worker(threading.Thread):
 class LiveSession:
     """The one pendulum every viewer sees: the current worker, the playback clock and restarts."""
 
-    def __init__(self, params: Parameters, live: LiveSettings, statics: Statics | None = None, ahead: float = 6.0):
+    def __init__(self, params: Parameters, live: LiveSettings, statics: Statics | None = None, ahead: float = AHEAD):
         live.validate()
         self.params, self.live = params, live
         self.statics = statics or Statics()
@@ -243,6 +245,11 @@ class LiveSession:
                     self.t = min(target, newest)
             frames = w.take(self.t)
         return gen, frames
+
+    def buffered(self) -> float:
+        """Simulated seconds computed beyond the playback clock."""
+        newest = self.worker.newest_time()
+        return 0.0 if newest is None else max(0.0, newest - self.t)
 
     def stop(self) -> None:
         """Stop the current worker and wait for every worker this session started."""

@@ -493,7 +493,10 @@ class App:
         elif w.status == "failed":
             lines.append(f"**Stopped:** {w.error}")
         elif s.waiting:
-            lines.append(f"*computing ahead: {w.realtime_factor:.2f}x real time*")
+            lines.append(f"*computing ahead: {w.realtime_factor:.2f}x real time (pause to bank up to "
+                         f"{s.ahead:.0f} s of full-speed playback)*")
+        elif w.status == "running":
+            lines.append(f"*{s.buffered():.1f} s computed ahead*")
         if f is not None and w.status != "preparing":
             lines.append(f"t = {f.t:6.2f} s &nbsp; displacement = {(f.bob[2] - w.z_eq) * 1e3:+7.1f} mm &nbsp; "
                          f"twist = {math.degrees(f.bob[3] - w.alpha_eq):+7.1f} deg")
