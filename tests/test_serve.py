@@ -194,10 +194,9 @@ def test_mode_buttons_launch_along_the_lumped_mode_shapes(statics):
             assert abs(live.displacement - 0.02) < 1e-12 or abs(abs(live.twist) - 0.6) < 1e-12, "not the largest start"
             assert abs(live.twist / -live.displacement - phi[1] / phi[0]) < 1e-9 * abs(phi[1] / phi[0])
             assert app.gui_disp.value == round(live.displacement * 1e3, 1)
-        # the avoided-crossing plot marks the current e on the lower and upper branch
-        es, lo, hi = app.plot_crossing.data[0], app.plot_crossing.data[5], app.plot_crossing.data[6]
-        j = np.flatnonzero(np.isfinite(lo))
-        assert len(j) == 1 and abs(es[j[0]] - PARAMS.bob.eccentricity * 1e3) <= 0.125
-        assert hi[j[0]] > lo[j[0]]
+        # the avoided crossing: upper branch above the lower one everywhere, the current e named
+        es, lo, hi = app.plot_crossing.data[0], app.plot_crossing.data[1], app.plot_crossing.data[2]
+        assert len(es) > 50 and np.all(hi > lo) and np.all(np.isfinite(lo))
+        assert f"e = {PARAMS.bob.eccentricity * 1e3:.2f} mm, {L.frequencies[0]:.4f} and" in app.gui_crossing_now.content
     finally:
         app.stop()

@@ -199,15 +199,14 @@ class App:
                         vu.Series(label="lumped", stroke="#d62728", width=1.5, dash=(6, 4))),
                 scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
             self.plot_crossing = gui.add_uplot(
-                data=(np.zeros(0),) * 7, title="normal frequencies [Hz] against e [mm]: the avoided crossing",
+                data=(np.zeros(0),) * 5, title="normal frequencies [Hz] against e [mm]: the avoided crossing",
                 aspect=1.6,
                 series=(vu.Series(label="e [mm]"), vu.Series(label="lower", stroke="#1f77b4", width=2),
                         vu.Series(label="upper", stroke="#d62728", width=2),
                         vu.Series(label="bounce alone", stroke="#7f7f7f", width=1, dash=(4, 4)),
-                        vu.Series(label="twist alone", stroke="#bcbd22", width=1, dash=(4, 4)),
-                        vu.Series(label="now", stroke="#000000", width=0, points={"show": True, "size": 9}),
-                        vu.Series(label="now", stroke="#000000", width=0, points={"show": True, "size": 9})),
+                        vu.Series(label="twist alone", stroke="#bcbd22", width=1, dash=(4, 4))),
                 scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
+            self.gui_crossing_now = gui.add_markdown("")
         with gui.add_folder("View", expand_by_default=False):
             self.gui_thickness = gui.add_slider("Wire thickness (projector)", min=1.0, max=6.0, step=0.5, initial_value=1.0)
             self.gui_detail = gui.add_dropdown("Spring detail", tuple(DETAIL), initial_value="normal")
@@ -361,11 +360,11 @@ class App:
                 rows.append(Le.frequencies + Le.uncoupled_frequencies)
             self._crossing = (es, np.array(rows))
         es, f = self._crossing
-        j = int(np.argmin(np.abs(es - p.bob.eccentricity * 1e3)))
-        now_lo, now_hi = np.full(len(es), np.nan), np.full(len(es), np.nan)
-        now_lo[j], now_hi[j] = f[j, 0], f[j, 1]
-        self.plot_crossing.data = (es, f[:, 0], f[:, 1], f[:, 2], f[:, 3], now_lo, now_hi)
+        # uPlot draws no NaN gaps here, so the current e is a line of text under the plot
+        self.plot_crossing.data = (es, f[:, 0], f[:, 1], f[:, 2], f[:, 3])
         fl, fh = L.frequencies
+        self.gui_crossing_now.content = (f"**Now:** e = {p.bob.eccentricity * 1e3:.2f} mm, {fl:.4f} and {fh:.4f} Hz "
+                                         f"(closest approach of the branches at e = {es[np.argmin(f[:, 1] - f[:, 0])]:.2f} mm)")
         self.gui_modes_info.content = (
             f"Lumped model at e = {p.bob.eccentricity * 1e3:.2f} mm: modes {fl:.4f} and {fh:.4f} Hz, beat "
             f"{L.beat_period:.1f} s, at most {100 * L.exchange_fraction:.0f} % of the energy moves into twisting. "
@@ -514,8 +513,8 @@ class App:
                 # the uncoupled oscillators' energies: m z'^2/2 + k z^2/2 and I alpha'^2/2 + delta alpha^2/2
                 Eb = cols[3] + 0.5 * tune.k * (cols[1] * 1e-3) ** 2
                 Et = cols[4] + 0.5 * tune.delta * np.radians(cols[2]) ** 2
-            else:
-                Eb = Et = np.full(len(t), np.nan)
+            else:                                    # until the stiffnesses are known: kinetic parts only
+                Eb, Et = cols[3], cols[4]
             self.plot_energy.data = (t,) + tuple(c * 1e3 for c in (Eb, Et, cols[3], cols[4], cols[5]))
             L = self._lumped()
             if L is not None and self._initial is not None:
