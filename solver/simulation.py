@@ -169,9 +169,11 @@ class Run:
 
 
 def collect(run: Run, progress: Callable[[float, int], None] | None = None,
-            on_frame: Callable[[Frame], None] | None = None) -> tuple[Trajectory, BaseException | None]:
-    """Run ``run`` to its end and keep everything. A failed step or Ctrl-C ends the run early: the
-    trajectory then holds every converged step, and the exception is returned beside it."""
+            on_frame: Callable[[Frame], None] | None = None,
+            stop: Callable[[], bool] | None = None) -> tuple[Trajectory, BaseException | None]:
+    """Run ``run`` to its end and keep everything. A failed step, Ctrl-C or ``stop()`` turning true
+    (checked between steps; then a KeyboardInterrupt is returned) ends the run early: the trajectory
+    then holds every converged step, and the exception is returned beside it."""
     t0 = time.perf_counter()
     settings = run.settings
     n = settings.steps
@@ -181,7 +183,7 @@ def collect(run: Run, progress: Callable[[float, int], None] | None = None,
     k = -1
     error = None
     try:
-        for k, (row, res, frame) in enumerate(run.frames()):
+        for k, (row, res, frame) in enumerate(run.frames(stop=stop)):
             rows[k], resid[k] = row, res
             if frame is not None:
                 fsteps.append(frame.step)
@@ -192,6 +194,8 @@ def collect(run: Run, progress: Callable[[float, int], None] | None = None,
                     progress(frame.t, frame.step)
     except (StepError, KeyboardInterrupt) as exc:
         error = exc
+    if error is None and stop is not None and stop() and k < n:
+        error = KeyboardInterrupt()
     st = run.integrator.stats
     nb = run.model.beam.nnodes
     traj = Trajectory(settings, rows[:k + 1], resid[:k + 1], np.array(fsteps, dtype=int),

@@ -5,7 +5,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import sys
+import threading
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -141,6 +144,19 @@ def output_stem(out: Path) -> Path:
     return stem
 
 
+@contextmanager
+def ctrl_c_between_steps():
+    """While active, Ctrl-C (SIGINT) sets a flag that the run checks between time steps, instead of
+    raising KeyboardInterrupt wherever Python happens to be (inside a compiled kernel it would come
+    out as a SystemError). Yields the flag's ``is_set``."""
+    hit = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: hit.set())
+    try:
+        yield hit.is_set
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def run_to_files(params, st, stem: Path, label: str = "simulating"):
     """Simulate with a progress bar and write STEM.csv and STEM.npz (also after Ctrl-C or a failed step)."""
     from solver.pendulum import Pendulum
@@ -154,7 +170,8 @@ def run_to_files(params, st, stem: Path, label: str = "simulating"):
     except SimulationError as exc:
         fail(str(exc))
     bar = Progress(st.t_end, st.steps, label)
-    traj, error = collect(run, progress=bar)
+    with ctrl_c_between_steps() as interrupted:
+        traj, error = collect(run, progress=bar, stop=interrupted)
     bar.close()
     traj.write_csv(stem.with_suffix(".csv"))
     traj.write_npz(stem.with_suffix(".npz"))
@@ -259,7 +276,8 @@ def record(
     logger = RrdLogger(out, model, st, z_equilibrium=eq[2], alpha_equilibrium=eq[3])
     bar = Progress(st.t_end, st.steps, "recording")
     try:
-        traj, error = collect(run, progress=bar, on_frame=logger)
+        with ctrl_c_between_steps() as interrupted:
+            traj, error = collect(run, progress=bar, on_frame=logger, stop=interrupted)
     finally:
         logger.close()
     bar.close()
@@ -389,7 +407,6 @@ def serve(
     record_dir: Path = typer.Option(Path("."), "--record-dir", help="Where the Record toggle writes its .rrd files."),
 ) -> None:
     """Serve the interactive 3D pendulum in the browser until Ctrl-C."""
-    import signal
     import time
 
     if not (0 <= port <= 65535):
