@@ -233,7 +233,8 @@ def paper(
     from .paper import reproduce_fig3
 
     try:
-        summary = reproduce_fig3(params, st, out)
+        with ctrl_c_between_steps() as interrupted:
+            summary = reproduce_fig3(params, st, out, stop=interrupted)
     except RuntimeError as exc:
         fail(str(exc))
     typer.echo(json.dumps(summary, indent=2))

@@ -17,14 +17,16 @@ from solver.simulation import Run, RunSettings, collect
 from .progress import Progress
 
 
-def _run(params: Parameters, st: RunSettings, label: str):
+def _run(params: Parameters, st: RunSettings, label: str, stop=None):
     from solver.pendulum import Pendulum
 
     model = Pendulum(params)
     run = Run(model, st)
     bar = Progress(st.t_end, st.steps, label)
-    traj, error = collect(run, progress=bar)
+    traj, error = collect(run, progress=bar, stop=stop)
     bar.close()
+    if isinstance(error, KeyboardInterrupt):
+        raise error
     if error is not None:
         raise RuntimeError(f"{label}: {error}")
     return model, run, traj
@@ -42,7 +44,7 @@ def _summary(traj, run, card, I_zz: float) -> dict:
     return s.to_json()
 
 
-def reproduce_fig3(params: Parameters, st: RunSettings, out: Path) -> dict:
+def reproduce_fig3(params: Parameters, st: RunSettings, out: Path, stop=None) -> dict:
     card, _, _ = model_card(params)
     runs = {"paper": params}
     if card.tuning_eccentricity_mm is not None:
@@ -51,7 +53,7 @@ def reproduce_fig3(params: Parameters, st: RunSettings, out: Path) -> dict:
         print("the model's tuning inertia is out of the nuts' reach: only the paper's run", file=sys.stderr)
     results = {}
     for name, p in runs.items():
-        model, run, traj = _run(p, st, f"{name} run (e = {p.bob.eccentricity * 1e3:.3f} mm)")
+        model, run, traj = _run(p, st, f"{name} run (e = {p.bob.eccentricity * 1e3:.3f} mm)", stop)
         I_zz = mass_properties(p.bob).Theta[2, 2]
         results[name] = dict(traj=traj, summary=_summary(traj, run, card, I_zz), I_zz=I_zz,
                              e_mm=p.bob.eccentricity * 1e3, wall_s=traj.wall_seconds, stats=traj.stats)
