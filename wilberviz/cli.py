@@ -237,6 +237,9 @@ def paper(
             summary = reproduce_fig3(params, st, out, stop=interrupted)
     except RuntimeError as exc:
         fail(str(exc))
+    except KeyboardInterrupt:
+        typer.echo("interrupted: the figure needs whole runs, nothing was written", err=True)
+        raise typer.Exit(130)
     typer.echo(json.dumps(summary, indent=2))
 
 
