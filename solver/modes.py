@@ -52,6 +52,7 @@ class Linearization:
         self.M = system.M(0.0, eq.q).toarray()
         self.G = system.g_q(0.0, eq.q).toarray()
         self.Zb = sla.null_space(self.G)           # (nq, nq - rank G), orthonormal columns
+        self.Kr = self.Zb.T @ self.K @ self.Zb      # projected stiffness: the same for every bob inertia
 
     def modes(self, count: int = 8, M: np.ndarray | None = None) -> list[Mode]:
         """The ``count`` lowest modes, lowest first. ``M`` replaces the mass matrix (another bob on the
@@ -59,9 +60,7 @@ class Linearization:
         Zb = self.Zb
         if M is not None:
             self.M = M
-        if not hasattr(self, "_Kr"):
-            self._Kr = Zb.T @ self.K @ Zb
-        Kr = self._Kr
+        Kr = self.Kr
         Mr = Zb.T @ self.M @ Zb
         n = Kr.shape[0]
         count = min(count, n)

@@ -18,7 +18,7 @@ from scipy.signal import find_peaks
 from .bob import eccentricity_for_inertia, mass_properties
 from .lumped import LumpedModel, identify
 from .params import Parameters
-from .pendulum import ALPHA, Z, Pendulum, Tuning, tuning
+from .pendulum import ALPHA, Z, Pendulum, tuning
 from .simulation import Run, RunSettings, collect
 from .statics import StaticState
 
@@ -84,7 +84,7 @@ class TuneResult:
                 "fe_runs": len(self.runs)}
 
 
-def linear_estimate(model: Pendulum, tune: Tuning, lumped: LumpedModel) -> float | None:
+def linear_estimate(model: Pendulum, lumped: LumpedModel) -> float | None:
     """The e at which the lumped model's uncoupled frequencies are equal (the bob's share of the
     effective tuning inertia)."""
     I_bob = lumped.tuning_inertia - (lumped.I - model.mass_properties.Theta[2, 2])
@@ -101,7 +101,7 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, xatol: f
     eq = model.static_equilibrium()
     tune = tuning(model, eq)
     lumped = identify(model, tune)
-    e0 = linear_estimate(model, tune, lumped)
+    e0 = linear_estimate(model, lumped)
     if e0 is None:
         raise ValueError("no nut position on the screw gives the tuning inertia")
     lo_e, hi_e = p.bob.eccentricity_range

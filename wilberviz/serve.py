@@ -100,6 +100,7 @@ class App:
         self._bob_e = None
         self._initial = None               # (z - z_eq, alpha - alpha_eq) at t = 0 of the run shown
         self._crossing = None
+        self._lumped_key = self._lumped_model = None
         self._build_scene()
         self._build_gui()
         self._player = threading.Thread(target=self._play, name="wilberviz-player", daemon=True)
@@ -335,7 +336,7 @@ class App:
         if tune is None:
             return None
         key = (params.bob.eccentricity, id(tune))
-        if getattr(self, "_lumped_key", None) != key:
+        if self._lumped_key != key:
             self._lumped_key, self._lumped_model = key, identify(Pendulum(params), tune)
         return self._lumped_model
 
