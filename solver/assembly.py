@@ -1,8 +1,9 @@
 """Sparse assembly with index maps computed once (scikit-fem style).
 
 A block is ``(rows, cols, vals, rowmap, colmap)``: local triplets and the maps from local to global
-indices. While the ``rows``/``cols`` arrays are the same objects as in the previous call, the
-global pattern and the scatter map are reused and only ``np.bincount`` runs.
+indices, and optionally a coefficient. While the ``rows``/``cols`` arrays are the same objects as in
+the previous call, the global pattern and the scatter map are reused: only a compiled scatter runs,
+and the matrices returned share one (read-only) index structure.
 
 >>> a = Assembler((2, 2))
 >>> r = np.array([0, 1, 1]); c = np.array([0, 1, 1]); m = np.arange(2)
@@ -13,12 +14,23 @@ array([[1., 0.],
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 import scipy.sparse as sp
 
 
+@nb.njit(cache=True, nogil=True)
+def _scatter_add(data, dest, vals, coef):
+    for k in range(dest.shape[0]):
+        data[dest[k]] += coef * vals[k]
+
+
 class Assembler:
-    """Sums triplet blocks into a CSR (or, with ``fmt="csc"``, CSC) matrix of fixed ``shape``."""
+    """Sums triplet blocks into a CSR (or, with ``fmt="csc"``, CSC) matrix of fixed ``shape``.
+
+    A block may carry a sixth entry, a coefficient its values are scaled by. Each block's values are
+    scattered straight into the matrix's data by a compiled loop over its precomputed destinations.
+    """
 
     def __init__(self, shape: tuple[int, int], fmt: str = "csr"):
         self.shape = shape
@@ -31,26 +43,35 @@ class Assembler:
         return all(b[0] is k[0] and b[1] is k[1] and b[3] is k[2] and b[4] is k[3]
                    for b, k in zip(blocks, self._key))
 
+    def _prepare(self, blocks) -> None:
+        if blocks:
+            R = np.concatenate([b[3][b[0]] for b in blocks]).astype(np.int64)
+            C = np.concatenate([b[4][b[1]] for b in blocks]).astype(np.int64)
+        else:
+            R = C = np.zeros(0, dtype=np.int64)
+        major, minor, n_major, n_minor = (R, C, *self.shape) if self.fmt == "csr" else (C, R, *self.shape[::-1])
+        lin = major * n_minor + minor
+        uniq, inv = np.unique(lin, return_inverse=True)
+        self._indices = (uniq % n_minor).astype(np.int32)
+        self._indptr = np.searchsorted(uniq // n_minor, np.arange(n_major + 1)).astype(np.int32)
+        ends = np.cumsum([len(b[0]) for b in blocks]).astype(np.int64)
+        self._dest = np.split(inv.astype(np.int64), ends[:-1]) if blocks else []
+        self._indices.flags.writeable = self._indptr.flags.writeable = False
+        self._nnz = len(uniq)
+        self._key = [(b[0], b[1], b[3], b[4]) for b in blocks]
+
     def __call__(self, blocks) -> sp.csr_matrix:
         blocks = [b for b in blocks if b is not None and len(b[0])]
         if not self._same(blocks):
-            if blocks:
-                R = np.concatenate([b[3][b[0]] for b in blocks]).astype(np.int64)
-                C = np.concatenate([b[4][b[1]] for b in blocks]).astype(np.int64)
-            else:
-                R = C = np.zeros(0, dtype=np.int64)
-            major, minor, n_major, n_minor = (R, C, *self.shape) if self.fmt == "csr" else (C, R, *self.shape[::-1])
-            lin = major * n_minor + minor
-            uniq, inv = np.unique(lin, return_inverse=True)
-            self._indices = (uniq % n_minor).astype(np.int32)
-            self._indptr = np.searchsorted(uniq // n_minor, np.arange(n_major + 1)).astype(np.int32)
-            self._inv = inv
-            self._nnz = len(uniq)
-            self._key = [(b[0], b[1], b[3], b[4]) for b in blocks]
-        vals = np.concatenate([np.ravel(b[2]) for b in blocks]) if blocks else np.zeros(0)
-        data = np.bincount(self._inv, weights=vals, minlength=self._nnz)
+            self._prepare(blocks)
+        data = np.zeros(self._nnz)
+        for b, dest in zip(blocks, self._dest):
+            vals = np.ascontiguousarray(np.ravel(b[2]), dtype=np.float64)
+            _scatter_add(data, dest, vals, float(b[5]) if len(b) > 5 else 1.0)
         cls = sp.csr_matrix if self.fmt == "csr" else sp.csc_matrix
-        return cls((data, self._indices.copy(), self._indptr.copy()), shape=self.shape)
+        out = cls((data, self._indices, self._indptr), shape=self.shape, copy=False)
+        out.has_sorted_indices = True
+        return out
 
 
 def dense_pattern(n_rows: int, n_cols: int) -> tuple[np.ndarray, np.ndarray]:

@@ -35,7 +35,8 @@ from typing import Iterator
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+from .linalg import BandLU
 
 
 class StepError(RuntimeError):
@@ -77,47 +78,6 @@ class Stats:
     factorizations: int = 0
     jacobians: int = 0
     substeps: int = 0      # half (quarter, ...) steps taken where a full step failed
-
-
-class BandLU:
-    """Sparse LU of matrices that share one pattern, in a reverse Cuthill-McKee order computed once.
-
-    A beam discretized along its length gives a banded Newton matrix; in RCM order SuperLU keeps the
-    band without a fill-reducing column ordering, and factors about 1.5x faster than with COLAMD.
-    The permutation and the gather map of the permuted values are rebuilt only when the pattern changes.
-
-    >>> A = sp.csc_matrix(np.array([[4.0, 1, 0], [1, 3, 0], [0, 0, 2]]))
-    >>> lu = BandLU(); lu.factor(A); np.allclose(A @ lu.solve(np.ones(3)), 1)
-    True
-    """
-
-    def __init__(self):
-        self._indptr = self._indices = None
-
-    def _order(self, J: sp.csc_matrix) -> None:
-        pattern = sp.csc_matrix((np.ones(J.nnz), J.indices, J.indptr), shape=J.shape)
-        p = reverse_cuthill_mckee((pattern + pattern.T).tocsr(), symmetric_mode=True).astype(np.int64)
-        tagged = sp.csc_matrix((np.arange(1, J.nnz + 1, dtype=float), J.indices, J.indptr), shape=J.shape)
-        Jp = tagged[p][:, p].tocsc()
-        Jp.sort_indices()
-        self._gather = Jp.data.astype(np.int64) - 1
-        self._p_indices, self._p_indptr = Jp.indices, Jp.indptr
-        self._perm = p
-        self._indptr, self._indices = J.indptr.copy(), J.indices.copy()
-
-    def factor(self, J: sp.csc_matrix) -> None:
-        J = sp.csc_matrix(J)
-        J.sort_indices()
-        if (self._indptr is None or J.nnz != len(self._indices) or len(J.indptr) != len(self._indptr)
-                or not (np.array_equal(J.indptr, self._indptr) and np.array_equal(J.indices, self._indices))):
-            self._order(J)
-        Jp = sp.csc_matrix((J.data[self._gather], self._p_indices, self._p_indptr), shape=J.shape)
-        self._lu = spla.splu(Jp, permc_spec="NATURAL", diag_pivot_thresh=0.1)
-
-    def solve(self, b: np.ndarray) -> np.ndarray:
-        x = np.empty_like(b)
-        x[self._perm] = self._lu.solve(b[self._perm])
-        return x
 
 
 class GeneralizedAlpha:

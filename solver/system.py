@@ -258,31 +258,24 @@ class System:
 
         ``[[cM M + cK (d(Ma)/dq - dh/dq - d(W la)/dq) - cD dh/du, -W], [W^T, 0]]``
 
-        Contributions of a part that share one triplet pattern are summed before the scatter.
+        Every term is scattered with its coefficient by the assembler (no sums of value arrays here).
         """
         n = self.nq
         blocks = []
         for p in self.parts:
             qp, up = q[p.qDOF], u[p.qDOF]
-            groups: dict = {}
             terms = [(p.M(t, qp), cM), (p.Mu_q(t, qp, a[p.qDOF]), cK), (p.h_q(t, qp, up), -cK),
                      (p.f_load_q(t, qp), -cK * self.load), (p.h_u(t, qp, up), -cD)]
             if p.nla:
                 terms.append((p.W_la_q(t, qp, la[p.laDOF]), -cK))
             for (r, c, v), coef in terms:
                 if len(r) and coef != 0.0:
-                    key = (id(r), id(c))
-                    if key in groups:
-                        groups[key][2] = groups[key][2] + coef * v
-                    else:
-                        groups[key] = [r, c, coef * v]
-            for r, c, v in groups.values():
-                blocks.append((r, c, v, p.qDOF, p.qDOF))
+                    blocks.append((r, c, v, p.qDOF, p.qDOF, coef))
             if p.nla:
                 r, c, v = p.g_q(t, qp)
                 rows = self._kkt_rows.setdefault(id(p), n + p.laDOF)
                 blocks.append((r, c, v, rows, p.qDOF))          # W^T below
-                blocks.append((c, r, -v, p.qDOF, rows))         # -W to the right
+                blocks.append((c, r, v, p.qDOF, rows, -1.0))    # -W to the right
         return self._matrix("kkt", (n + self.nla, n + self.nla), blocks, fmt="csc")
 
     def corotation(self, q_ref, q) -> "Corotation":

@@ -1,0 +1,122 @@
+"""Sparse LU for the integrator's Newton matrices: LAPACK band LU in a bandwidth-reducing order.
+
+A beam discretized along its length gives a banded Newton matrix once its unknowns (coordinates and
+multipliers alike) are ordered along the beam. :func:`band_ordering` finds such an order from the
+sparsity pattern alone (reverse Cuthill-McKee, then a few sweeps that place every unknown at the mean
+position of its neighbours, which interleaves the multipliers with the coordinates they constrain);
+:class:`BandLU` computes it once per pattern and factors every matrix of that pattern with LAPACK's
+``dgbtrf`` (partial pivoting), about three times faster than SuperLU on the same matrix. Matrices
+whose band would be much larger than their nonzeros fall back to SuperLU in the same order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.linalg import lapack
+from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+
+def bandwidths(pattern: sp.spmatrix, perm: np.ndarray) -> tuple[int, int]:
+    """(kl, ku) of ``pattern[perm][:, perm]``.
+
+    >>> bandwidths(sp.csr_matrix(np.array([[1, 1, 0], [0, 1, 0], [1, 0, 1]])), np.arange(3))
+    (2, 1)
+    """
+    inv = np.empty(len(perm), dtype=np.int64)
+    inv[perm] = np.arange(len(perm))
+    c = sp.coo_matrix(pattern)
+    d = inv[c.col] - inv[c.row]
+    return (int(max(0, -d.min())), int(max(0, d.max()))) if len(d) else (0, 0)
+
+
+def band_ordering(pattern: sp.spmatrix, sweeps: int = 4) -> np.ndarray:
+    """A permutation p with a narrow band of ``pattern[p][:, p]`` (square, any values).
+
+    >>> A = sp.csr_matrix(np.array([[1, 0, 1], [0, 1, 1], [1, 1, 1]]))
+    >>> sorted(bandwidths(A, band_ordering(A)))
+    [1, 1]
+    """
+    n = pattern.shape[0]
+    A = sp.csr_matrix(pattern, dtype=float, copy=True)
+    A.data[:] = 1.0
+    A = (A + A.T).tocsr()
+    A.data[:] = 1.0
+    best = reverse_cuthill_mckee(A, symmetric_mode=True).astype(np.int64)
+    best_bw = max(bandwidths(A, best))
+    deg = np.maximum(np.asarray(A.sum(axis=1)).ravel(), 1.0)
+    pos = np.empty(n)
+    pos[best] = np.arange(n)
+    for _ in range(sweeps):
+        order = np.argsort(A @ pos / deg, kind="stable")
+        pos[order] = np.arange(n)
+        bw = max(bandwidths(A, order))
+        if bw < best_bw:
+            best, best_bw = order, bw
+    return best
+
+
+class BandLU:
+    """LU of sparse matrices that share one pattern: ``factor(J)`` then ``solve(b)``.
+
+    The ordering, the band widths and the map from ``J.data`` (CSC, sorted indices) into LAPACK band
+    storage are rebuilt only when the pattern changes. A singular matrix raises RuntimeError.
+
+    >>> A = sp.csc_matrix(np.array([[4.0, 1, 0], [1, 3, 0], [0, 0, 2]]))
+    >>> lu = BandLU(); lu.factor(A); np.allclose(A @ lu.solve(np.ones(3)), 1)
+    True
+    """
+
+    max_band_fill = 8.0      # band storage at most this many times the nonzeros, else SuperLU
+
+    def __init__(self):
+        self._indptr = self._indices = None
+
+    def _prepare(self, J: sp.csc_matrix) -> None:
+        n = J.shape[0]
+        perm = band_ordering(J)
+        kl, ku = bandwidths(J, perm)
+        inv = np.empty(n, dtype=np.int64)
+        inv[perm] = np.arange(n)
+        cols = np.repeat(np.arange(n), np.diff(J.indptr))
+        i, j = inv[J.indices], inv[cols]              # permuted row and column of every stored value
+        ldab = 2 * kl + ku + 1
+        self.banded = ldab * n <= self.max_band_fill * max(J.nnz, 1)
+        if self.banded:
+            self._dest = (kl + ku + i - j) + j * ldab    # Fortran-order offset in the (ldab, n) array
+        else:
+            tagged = sp.csc_matrix((np.arange(1, J.nnz + 1, dtype=float), (i, j)), shape=J.shape)
+            tagged.sort_indices()
+            self._gather = tagged.data.astype(np.int64) - 1
+            self._p_indices, self._p_indptr = tagged.indices, tagged.indptr
+        self.perm, self.kl, self.ku, self._ldab, self._n = perm, kl, ku, ldab, n
+        self._indptr, self._indices = J.indptr.copy(), J.indices.copy()
+
+    def factor(self, J: sp.spmatrix) -> None:
+        J = sp.csc_matrix(J)
+        J.sort_indices()
+        if (self._indptr is None or len(J.indptr) != len(self._indptr) or J.nnz != len(self._indices)
+                or not (np.array_equal(J.indptr, self._indptr) and np.array_equal(J.indices, self._indices))):
+            self._prepare(J)
+        if self.banded:
+            flat = np.zeros(self._ldab * self._n)
+            flat[self._dest] = J.data
+            ab = flat.reshape(self._n, self._ldab).T          # (ldab, n), Fortran-contiguous
+            lu, piv, info = lapack.dgbtrf(ab, self.kl, self.ku, overwrite_ab=1)
+            if info > 0:
+                raise RuntimeError(f"Factor is exactly singular (pivot {info})")
+            self._lu = (lu, piv)
+        else:
+            Jp = sp.csc_matrix((J.data[self._gather], self._p_indices, self._p_indptr), shape=J.shape)
+            self._lu = spla.splu(Jp, permc_spec="NATURAL", diag_pivot_thresh=0.1)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        x = np.empty_like(b)
+        if self.banded:
+            lu, piv = self._lu
+            y, info = lapack.dgbtrs(lu, self.kl, self.ku, b[self.perm], piv)
+            x[self.perm] = y
+        else:
+            x[self.perm] = self._lu.solve(b[self.perm])
+        return x

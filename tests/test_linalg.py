@@ -1,0 +1,73 @@
+"""The integrator's sparse LU: band ordering and LAPACK band factorization against dense solves."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from solver.linalg import BandLU, band_ordering, bandwidths
+
+
+def chain_kkt(nodes: int, rng) -> sp.csc_matrix:
+    """A saddle-point matrix shaped like the beam's: per node 4 coordinates and 2 multipliers,
+    coordinates coupled to the neighbouring 2 nodes, multipliers to their own and neighbouring
+    nodes' coordinates, zero multiplier block (so LU needs pivoting), rows in a shuffled order."""
+    nq, nla = 4 * nodes, 2 * nodes
+    S = sp.lil_matrix((nq, nq))
+    for a in range(nodes):
+        for b in range(max(0, a - 2), min(nodes, a + 3)):
+            S[4 * a:4 * a + 4, 4 * b:4 * b + 4] = rng.standard_normal((4, 4))
+    S = S + S.T + 20 * sp.identity(nq)
+    G = sp.lil_matrix((nla, nq))
+    for a in range(nodes):
+        for b in range(max(0, a - 1), min(nodes, a + 2)):
+            G[2 * a:2 * a + 2, 4 * b:4 * b + 4] = rng.standard_normal((2, 4))
+    K = sp.bmat([[S, -G.T], [G, None]], format="csc")
+    p = rng.permutation(K.shape[0])
+    return K[p][:, p].tocsc()
+
+
+def test_ordering_recovers_the_band_of_a_shuffled_chain():
+    rng = np.random.default_rng(1)
+    K = chain_kkt(60, rng)
+    assert max(bandwidths(K, np.arange(K.shape[0]))) > 200        # shuffled: no band
+    # node-wise order: 6 unknowns per node, couplings reach 2 nodes -> half band 6 * 2 + 5 = 17
+    assert max(bandwidths(K, band_ordering(K))) <= 17
+
+
+def test_band_lu_matches_a_dense_solve_and_keeps_its_ordering():
+    rng = np.random.default_rng(2)
+    K = chain_kkt(40, rng)
+    lu = BandLU()
+    lu.factor(K)
+    assert lu.banded
+    perm = lu.perm
+    b = rng.standard_normal(K.shape[0])
+    x_ref = np.linalg.solve(K.toarray(), b)
+    # a well-conditioned test matrix: LU with partial pivoting is backward stable, 1e-10 is ample
+    assert np.abs(lu.solve(b) - x_ref).max() <= 1e-10 * np.abs(x_ref).max()
+    K2 = K.copy()
+    K2.data = K2.data * (1 + 0.1 * rng.standard_normal(K2.nnz))   # same pattern, new values
+    lu.factor(K2)
+    assert lu.perm is perm
+    x2 = np.linalg.solve(K2.toarray(), b)
+    assert np.abs(lu.solve(b) - x2).max() <= 1e-10 * np.abs(x2).max()
+
+
+def test_arrow_matrix_falls_back_to_superlu():
+    n = 200
+    A = sp.lil_matrix(sp.identity(n) * 4.0)
+    A[0, :] = 1.0
+    A[:, 0] = 1.0
+    A[0, 0] = n
+    A = A.tocsc()
+    lu = BandLU()
+    lu.factor(A)
+    assert not lu.banded             # a full row and column: band storage would be n^2
+    b = np.arange(n, dtype=float)
+    assert np.abs(A @ lu.solve(b) - b).max() <= 1e-10 * np.abs(b).max()
+
+
+def test_singular_matrix_is_an_error():
+    A = sp.csc_matrix(np.array([[1.0, 2.0, 0.0], [2.0, 4.0, 0.0], [0.0, 0.0, 1.0]]))
+    with pytest.raises(RuntimeError, match="singular"):
+        BandLU().factor(A)
