@@ -18,6 +18,15 @@ number about three per control point, the count that leaves the bending modes fr
 r's modes escapes them (with one point per element alone, two hourglass modes free the bob and the
 axial stiffness vanishes). Bending, torsion, inertia and the constraints keep the full rule. At 128
 elements this gives the torsional stiffness within 0.01 % and the axial one within 0.5 % of theory.
+
+Stabilization. The reduced rule sees Gamma only at its points; between them the discrete r' may drift
+from d1 at no cost. Under the violent motion of the paper's release that drift grows: with the
+reduced rule alone, or with a 0.1 % share of the full rule, the shear at the full rule's points rises
+to 4 % (a hundred times its value at the reduced points) near t = 12.2 s, the spring's kinetic energy
+jumps tenfold and Newton fails even at dt / 8. ``stabilization`` = eps therefore moves a share eps of
+the axial and shear energy onto the full rule, ``W_Gamma = (1 - eps) W_reduced + eps W_full``: the
+drift then costs eps EA, which puts it far above 1/dt, where rho_inf damps it, at the price of a
+stiffening of about eps times the full rule's locking (eps = 0.01: +1.3 % torsional stiffness).
 """
 
 from __future__ import annotations
@@ -74,7 +83,7 @@ class DirectorBeam(Part):
     name = "beam"
 
     def __init__(self, mesh: Mesh, section: CrossSection, Q0: np.ndarray, gravity=(0.0, 0.0, 0.0),
-                 axial_shear_rule: str = "reduced"):
+                 axial_shear_rule: str = "reduced", stabilization: float = 0.0):
         self.mesh = mesh
         self.section = section
         self.nnodes = mesh.nbasis
@@ -94,8 +103,11 @@ class DirectorBeam(Part):
         # strain-energy quadratures: bending and torsion (K_i) with the full Gauss rule; axial and
         # shear strains (Gamma_i) with the reduced rule unless told otherwise (module docstring)
         kG, kK, zero = section.kGamma, section.kKappa, np.zeros(3)
+        if not 0.0 <= stabilization < 1.0:
+            raise ValueError(f"stabilization = {stabilization!r} is out of range: must lie in [0, 1)")
         if axial_shear_rule == "reduced":
-            rules = [(mesh.quadrature, zero, kK), (mesh.reduced_rule(), kG, zero)]
+            eps = stabilization
+            rules = [(mesh.quadrature, eps * kG, kK), (mesh.reduced_rule(), (1.0 - eps) * kG, zero)]
         elif axial_shear_rule == "full":
             rules = [(mesh.quadrature, kG, kK)]
         else:
@@ -186,7 +198,7 @@ class DirectorBeam(Part):
 
     def h_q(self, t, q, u):
         Ke = kern.stiffness(np.ascontiguousarray(q), self.eldof, *self._energy_rule)
-        return self._pat_qq[0], self._pat_qq[1], -Ke.ravel()
+        return self._pat_qq[0], self._pat_qq[1], np.negative(Ke, out=Ke).ravel()
 
     def f_load(self, t, q):
         return self._f_grav

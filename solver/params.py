@@ -116,10 +116,13 @@ class Discretization:
     elements: int = 128
     degree: int = 3
     min_elements_per_coil: float = 5.0   # with 4 (80 elements) the load stepping to the full weight stalls at 57 %
+    stabilization: float = 1e-2          # share of the axial/shear energy on the full rule (see solver.beam)
 
     def validate(self, coils: float) -> None:
         if not isinstance(self.degree, int) or isinstance(self.degree, bool) or not 2 <= self.degree <= 5:
             raise ParameterError(f"discretization.degree = {self.degree!r} is out of range: must be an integer in [2, 5]")
+        if not (isinstance(self.stabilization, (int, float)) and 0.0 <= self.stabilization <= 0.1):
+            raise ParameterError(f"discretization.stabilization = {self.stabilization!r} is out of range: must lie in [0, 0.1]")
         lo = max(1, math.ceil(self.min_elements_per_coil * coils))
         if not isinstance(self.elements, int) or isinstance(self.elements, bool) or not lo <= self.elements <= 4096:
             raise ParameterError(

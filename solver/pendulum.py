@@ -37,7 +37,8 @@ class Pendulum:
         self.mesh = Mesh(p.discretization.elements, p.discretization.degree)
         self.Q0, self.fit = fit_reference(self.mesh, helix(sp_.coil_radius, sp_.coils, sp_.height))
         self.section = CrossSection.circular(sp_.wire_diameter, sp_.youngs_modulus, sp_.shear_modulus, sp_.density)
-        self.beam = DirectorBeam(self.mesh, self.section, self.Q0, gravity=self.gvec)
+        self.beam = DirectorBeam(self.mesh, self.section, self.Q0, gravity=self.gvec,
+                                 stabilization=p.discretization.stabilization)
         self.mass_properties = mp = mass_properties(bob_p)
         r_end = self.Q0[0, 0:3]
         z_com = r_end[2] - bob_p.cylinder_height / 2 - sp_.wire_diameter / 2
