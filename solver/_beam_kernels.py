@@ -154,7 +154,7 @@ def internal_forces(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, nq):
     return f, E
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def stiffness(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK):
     """Element blocks Ke[e] of K = d^2 E / dq^2 (the internal-force Jacobian is -K)."""
     ne, ng, nn = N.shape
@@ -234,7 +234,7 @@ def ortho_constraints(q, eldof, N, w, nla):
     return g
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def ortho_jacobian(q, eldof, N, w):
     """Element blocks Ge[e, 6a + p, m] = d g_(A,p) / d q_m for A = e + a and the element's q_m."""
     ne, ng, nn = N.shape
@@ -308,7 +308,7 @@ def ortho_forces(q, la, eldof, N, w, nq, nla):
     return f, gv
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def ortho_forces_jacobian(la, eldof, N, w):
     """Element blocks of d(W lambda)/dq; the constraints are quadratic, so this depends on lambda only."""
     ne, ng, nn = N.shape

@@ -25,11 +25,32 @@ def _scatter_add(data, dest, vals, coef):
         data[dest[k]] += coef * vals[k]
 
 
+@nb.njit(cache=True, nogil=True)
+def _scatter_add2(data, dest, v1, c1, v2, c2):
+    for k in range(dest.shape[0]):
+        data[dest[k]] += c1 * v1[k] + c2 * v2[k]
+
+
+@nb.njit(cache=True, nogil=True)
+def _scatter_add3(data, dest, v1, c1, v2, c2, v3, c3):
+    for k in range(dest.shape[0]):
+        data[dest[k]] += c1 * v1[k] + c2 * v2[k] + c3 * v3[k]
+
+
+def _scatter_group(data, dest, terms) -> None:
+    """data[dest] += sum of coef * vals over ``terms``, in one pass for up to three terms."""
+    while terms:
+        head, terms = terms[:3], terms[3:]
+        args = [x for vc in head for x in vc]
+        (_scatter_add, _scatter_add2, _scatter_add3)[len(head) - 1](data, dest, *args)
+
+
 class Assembler:
     """Sums triplet blocks into a CSR (or, with ``fmt="csc"``, CSC) matrix of fixed ``shape``.
 
-    A block may carry a sixth entry, a coefficient its values are scaled by. Each block's values are
-    scattered straight into the matrix's data by a compiled loop over its precomputed destinations.
+    A block may carry a sixth entry, a coefficient its values are scaled by. Blocks with the same
+    triplet pattern (the same index arrays) share one destination map and are scattered into the
+    matrix's data together, by a compiled loop.
     """
 
     def __init__(self, shape: tuple[int, int], fmt: str = "csr"):
@@ -55,7 +76,11 @@ class Assembler:
         self._indices = (uniq % n_minor).astype(np.int32)
         self._indptr = np.searchsorted(uniq // n_minor, np.arange(n_major + 1)).astype(np.int32)
         ends = np.cumsum([len(b[0]) for b in blocks]).astype(np.int64)
-        self._dest = np.split(inv.astype(np.int64), ends[:-1]) if blocks else []
+        dest = np.split(inv.astype(np.int64), ends[:-1]) if blocks else []
+        groups: dict = {}
+        for i, b in enumerate(blocks):
+            groups.setdefault((id(b[0]), id(b[1]), id(b[3]), id(b[4])), []).append(i)
+        self._groups = [(dest[idx[0]], idx) for idx in groups.values()]
         self._indices.flags.writeable = self._indptr.flags.writeable = False
         self._nnz = len(uniq)
         self._key = [(b[0], b[1], b[3], b[4]) for b in blocks]
@@ -65,9 +90,9 @@ class Assembler:
         if not self._same(blocks):
             self._prepare(blocks)
         data = np.zeros(self._nnz)
-        for b, dest in zip(blocks, self._dest):
-            vals = np.ascontiguousarray(np.ravel(b[2]), dtype=np.float64)
-            _scatter_add(data, dest, vals, float(b[5]) if len(b) > 5 else 1.0)
+        for dest, idx in self._groups:
+            _scatter_group(data, dest, [(np.ascontiguousarray(np.ravel(blocks[i][2]), dtype=np.float64),
+                                         float(blocks[i][5]) if len(blocks[i]) > 5 else 1.0) for i in idx])
         cls = sp.csr_matrix if self.fmt == "csr" else sp.csc_matrix
         out = cls((data, self._indices, self._indptr), shape=self.shape, copy=False)
         out.has_sorted_indices = True

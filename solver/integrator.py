@@ -167,6 +167,8 @@ class GeneralizedAlpha:
 
     def _residual(self, t, q, u, udot, la):
         dae = self.dae
+        if hasattr(dae, "residual"):
+            return dae.residual(t, q, u, udot, la)
         R = dae.Mu(t, q, udot) - dae.h(t, q, u) - dae.W_la(t, q, la)
         g = dae.g(t, q)
         return R, g

@@ -52,9 +52,9 @@ class BodyFrame:
         r = q[0:3] + A @ self.p
         r_q = np.zeros((3, 6))
         r_q[:, 0:3] = np.eye(3)
-        r_q[:, 3:6] = np.einsum("ijk,j->ik", A_t, self.p)
+        r_q[:, 3:6] = np.tensordot(A_t, self.p, axes=([1], [0]))
         r_qq = np.zeros((3, 6, 6))
-        r_qq[:, 3:, 3:] = np.einsum("ijkl,j->ikl", A_tt, self.p)
+        r_qq[:, 3:, 3:] = np.tensordot(A_tt, self.p, axes=([1], [0]))
         A_q = np.zeros((3, 3, 6))
         A_q[:, :, 3:] = A_t
         A_qq = np.zeros((3, 3, 6, 6))
@@ -163,19 +163,28 @@ class RigidConnection(Part):
         R = self.f1.rotation(q_ref[:n1], q[:n1])
         return np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3)), np.array([[0, 1, 2]]), R[None]
 
-    def g(self, t, q):
-        (r1, _, _, A1, _, _), (r2, _, _, A2, _, _) = self._eval(q)
-        return np.concatenate((r1 - r2, _skew_rows(self.W @ A2.T @ A1)))
-
-    def _g_q_dense(self, q):
+    def _g_and_jacobian(self, q):
+        """(g, dg/dq) at q, kept for the last q: the residual asks for g and g_q^T la at the same q."""
+        cache = getattr(self, "_cache_gG", None)
+        if cache is not None and np.array_equal(cache[0], q):
+            return cache[1]
         (r1, r1q, _, A1, A1q, _), (r2, r2q, _, A2, A2q, _) = self._eval(q)
+        WA2T = np.ascontiguousarray(self.W @ A2.T)
+        g = np.concatenate((r1 - r2, _skew_rows(WA2T @ A1)))
         G = np.zeros((6, len(q)))
         n1 = self._n1
         G[:3, :n1] = r1q
         G[:3, n1:] = -r2q
         c = np.ascontiguousarray
-        G[3:] = _rotation_rows(c(self.W @ A2.T), c(A1q, dtype=float), self.W, c(A2q, dtype=float), c(A1))
-        return G
+        G[3:] = _rotation_rows(WA2T, c(A1q, dtype=float), self.W, c(A2q, dtype=float), c(A1))
+        self._cache_gG = (q.copy(), (g, G))
+        return g, G
+
+    def g(self, t, q):
+        return self._g_and_jacobian(q)[0]
+
+    def _g_q_dense(self, q):
+        return self._g_and_jacobian(q)[1]
 
     def g_q(self, t, q):
         return self._pat_g[0], self._pat_g[1], self._g_q_dense(q).ravel()

@@ -11,11 +11,48 @@ whose band would be much larger than their nonzeros fall back to SuperLU in the 
 
 from __future__ import annotations
 
+import ctypes
+
+import numba as nb
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.linalg import lapack
+from scipy.linalg import cython_lapack, lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+
+def _lapack_function(name: str, *argtypes):
+    """A routine of SciPy's own LAPACK, called through ctypes (in place, no wrapper copies; the call
+    releases the GIL, so other threads - the app's GUI - keep running meanwhile)."""
+    capsule = cython_lapack.__pyx_capi__[name]
+    get_name = ctypes.pythonapi.PyCapsule_GetName
+    get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
+    get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
+    get_pointer.restype, get_pointer.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
+    return ctypes.CFUNCTYPE(None, *argtypes)(get_pointer(capsule, get_name(capsule)))
+
+
+_INT = ctypes.POINTER(ctypes.c_int)
+_dgbtrf = _lapack_function("dgbtrf", _INT, _INT, _INT, _INT, ctypes.c_void_p, _INT, ctypes.c_void_p, _INT)
+
+
+def _band_factor(ab: np.ndarray, kl: int, ku: int) -> tuple[np.ndarray, int]:
+    """LAPACK dgbtrf in place on the Fortran-ordered band array ``ab``; (0-based pivots, info)."""
+    ldab, n = ab.shape
+    piv = np.zeros(n, dtype=np.int32)
+    c = ctypes.c_int
+    info = c(0)
+    _dgbtrf(ctypes.byref(c(n)), ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)), ab.ctypes.data,
+            ctypes.byref(c(ldab)), piv.ctypes.data, ctypes.byref(info))
+    return piv - 1, info.value
+
+
+@nb.njit(cache=True, nogil=True)
+def _to_band(flat, dest, data):
+    """flat[:] = 0, then flat[dest] = data: the matrix's values into LAPACK band storage."""
+    flat[:] = 0.0
+    for k in range(dest.shape[0]):
+        flat[dest[k]] = data[k]
 
 
 def bandwidths(pattern: sp.spmatrix, perm: np.ndarray) -> tuple[int, int]:
@@ -72,6 +109,7 @@ class BandLU:
 
     def __init__(self):
         self._indptr = self._indices = None
+        self._seen = None          # the index array of the last matrix (assemblers reuse theirs)
 
     def _prepare(self, J: sp.csc_matrix) -> None:
         n = J.shape[0]
@@ -91,22 +129,31 @@ class BandLU:
             self._gather = tagged.data.astype(np.int64) - 1
             self._p_indices, self._p_indptr = tagged.indices, tagged.indptr
         self.perm, self.kl, self.ku, self._ldab, self._n = perm, kl, ku, ldab, n
+        self._flat = np.zeros(ldab * n) if self.banded else None
         self._indptr, self._indices = J.indptr.copy(), J.indices.copy()
+
+    def _same_pattern(self, J: sp.csc_matrix) -> bool:
+        if self._indptr is None:
+            return False
+        if J.indices is self._seen:
+            return True
+        return (len(J.indptr) == len(self._indptr) and J.nnz == len(self._indices)
+                and np.array_equal(J.indptr, self._indptr) and np.array_equal(J.indices, self._indices))
 
     def factor(self, J: sp.spmatrix) -> None:
         J = sp.csc_matrix(J)
-        J.sort_indices()
-        if (self._indptr is None or len(J.indptr) != len(self._indptr) or J.nnz != len(self._indices)
-                or not (np.array_equal(J.indptr, self._indptr) and np.array_equal(J.indices, self._indices))):
+        if J.indices is not self._seen:
+            J.sort_indices()
+        if not self._same_pattern(J):
             self._prepare(J)
+        self._seen = J.indices
         if self.banded:
-            flat = np.zeros(self._ldab * self._n)
-            flat[self._dest] = J.data
-            ab = flat.reshape(self._n, self._ldab).T          # (ldab, n), Fortran-contiguous
-            lu, piv, info = lapack.dgbtrf(ab, self.kl, self.ku, overwrite_ab=1)
+            _to_band(self._flat, self._dest, np.ascontiguousarray(J.data, dtype=np.float64))
+            ab = self._flat.reshape(self._n, self._ldab).T    # (ldab, n), Fortran-contiguous, factored in place
+            piv, info = _band_factor(ab, self.kl, self.ku)
             if info > 0:
                 raise RuntimeError(f"Factor is exactly singular (pivot {info})")
-            self._lu = (lu, piv)
+            self._lu = (ab, piv)
         else:
             Jp = sp.csc_matrix((J.data[self._gather], self._p_indices, self._p_indptr), shape=J.shape)
             self._lu = spla.splu(Jp, permc_spec="NATURAL", diag_pivot_thresh=0.1)

@@ -253,6 +253,31 @@ class System:
                     blocks.append((r, c, v, p.qDOF, p.qDOF))
         return self._matrix("W_la_q", (self.nq, self.nq), blocks)
 
+    def residual(self, t, q, u, a, la) -> tuple[np.ndarray, np.ndarray]:
+        """``(M(q) a - h(q, u) - W(q) la, g(q))`` in one pass over the parts (what implicit integrators
+        evaluate every Newton iteration)."""
+        R = np.zeros(self.nq)
+        g = np.zeros(self.nla)
+        for p in self.parts:
+            idx = p.qDOF
+            if not len(idx) and not p.nla:
+                continue
+            qp = q[idx]
+            Ma = p.Mu(t, qp, a[idx])
+            if Ma is not None:
+                R[idx] += Ma
+            hp = p.h(t, qp, u[idx])
+            if hp is not None:
+                R[idx] -= hp
+            if self.load != 0.0:
+                fp = p.f_load(t, qp)
+                if fp is not None:
+                    R[idx] -= self.load * fp
+            if p.nla:
+                R[idx] -= p.W_la(t, qp, la[p.laDOF])
+                g[p.laDOF] = p.g(t, qp)
+        return R, g
+
     def iteration_matrix(self, t, q, u, a, la, cM: float, cK: float, cD: float) -> sp.csc_matrix:
         """The Newton matrix of implicit integrators, assembled in one pass (CSC):
 
