@@ -31,8 +31,9 @@ class BeamNodeFrame:
             for x in range(3):
                 self.A_q[x, i, 3 + 3 * i + x] = 1.0
 
-    def evaluate(self, q):
-        """r, r_q, r_qq, A, A_q, A_qq (None for vanishing second derivatives)."""
+    def evaluate(self, q, second: bool = False):
+        """r, r_q, r_qq, A, A_q, A_qq (None for vanishing second derivatives, and for all of them
+        unless ``second``)."""
         return q[0:3], self.r_q, None, q[3:12].reshape(3, 3).T, self.A_q, None
 
     def rotation(self, q_ref, q):
@@ -47,16 +48,18 @@ class BodyFrame:
         self.p = np.asarray(p, dtype=float)
         self.n = 6
 
-    def evaluate(self, q):
+    def evaluate(self, q, second: bool = False):
         A, A_t, A_tt = cardan_derivatives(q[3:6])
         r = q[0:3] + A @ self.p
         r_q = np.zeros((3, 6))
         r_q[:, 0:3] = np.eye(3)
-        r_q[:, 3:6] = np.tensordot(A_t, self.p, axes=([1], [0]))
-        r_qq = np.zeros((3, 6, 6))
-        r_qq[:, 3:, 3:] = np.tensordot(A_tt, self.p, axes=([1], [0]))
+        r_q[:, 3:6] = A_t.transpose(0, 2, 1) @ self.p
         A_q = np.zeros((3, 3, 6))
         A_q[:, :, 3:] = A_t
+        if not second:
+            return r, r_q, None, A, A_q, None
+        r_qq = np.zeros((3, 6, 6))
+        r_qq[:, 3:, 3:] = np.tensordot(A_tt, self.p, axes=([1], [0]))
         A_qq = np.zeros((3, 3, 6, 6))
         A_qq[:, :, 3:, 3:] = A_tt
         return r, r_q, r_qq, A, A_q, A_qq
@@ -75,7 +78,7 @@ class FixedFrame:
     def __init__(self, r, A):
         self.r, self.A = np.asarray(r, float), np.asarray(A, float)
 
-    def evaluate(self, q):
+    def evaluate(self, q, second: bool = False):
         return self.r, np.zeros((3, 0)), None, self.A, np.zeros((3, 3, 0)), None
 
     def rotation(self, q_ref, q):
@@ -148,15 +151,10 @@ class RigidConnection(Part):
                 parts.append(f.part.my_qDOF[f.local])
         self.qDOF = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
 
-    def _eval(self, q):
-        """Both frames at q; the last evaluation is kept (g and W_la are asked at the same q)."""
-        cache = getattr(self, "_cache", None)
-        if cache is not None and np.array_equal(cache[0], q):
-            return cache[1]
+    def _eval(self, q, second: bool = False):
+        """Both frames at q, with second derivatives if ``second`` (only W_la_q needs them)."""
         n1 = self._n1
-        out = (self.f1.evaluate(q[:n1]), self.f2.evaluate(q[n1:]))
-        self._cache = (q.copy(), out)
-        return out
+        return self.f1.evaluate(q[:n1], second), self.f2.evaluate(q[n1:], second)
 
     def corotation(self, q_ref, q):
         n1 = self._n1
@@ -193,7 +191,7 @@ class RigidConnection(Part):
         return self._g_q_dense(q).T @ la
 
     def W_la_q(self, t, q, la):
-        (r1, r1q, r1qq, A1, A1q, A1qq), (r2, r2q, r2qq, A2, A2q, A2qq) = self._eval(q)
+        (r1, r1q, r1qq, A1, A1q, A1qq), (r2, r2q, r2qq, A2, A2q, A2qq) = self._eval(q, second=True)
         n1, n = self._n1, len(q)
         K = np.zeros((n, n))
         lp, L = la[:3], _skew_adjoint(la[3:])
