@@ -196,7 +196,7 @@ class GeneralizedAlpha:
             lu.factor(J)
             self._band = lu
             self._lu = (lu, q.copy())
-        except RuntimeError as exc:             # SuperLU: "Factor is exactly singular"
+        except RuntimeError as exc:             # BandLU: "Factor is exactly singular"
             self._lu = None
             raise StepError(t, np.inf, self.dt, f"the iteration matrix is singular ({exc})") from None
 

@@ -164,6 +164,11 @@ class RigidBodyCardan(Part):
         M[3:, 3:] = H.T @ self.Theta @ H
         return self._pat[0], self._pat[1], M.ravel()
 
+    def Mu(self, t, q, a):
+        """M(q) a = (m a_r, H^T Theta H a_theta) without assembling M."""
+        H = _H(q[3:6])[0]
+        return np.concatenate((self.mass * a[0:3], H.T @ (self.Theta @ (H @ a[3:6]))))
+
     def Mu_q(self, t, q, a):
         H, H_t, _ = _H(q[3:6])
         at = a[3:6]

@@ -107,6 +107,8 @@ def test_rigid_body_jacobians(small_model):
     assert_jacobian(dense(bob.h_q(0, q, u), (6, 6)), fd(lambda x: bob.h(0, x, u), q))
     assert_jacobian(dense(bob.h_u(0, q, u), (6, 6)), fd(lambda v: bob.h(0, q, v), u))
     assert_jacobian(dense(bob.Mu_q(0, q, a), (6, 6)), fd(lambda x: dense(bob.M(0, x), (6, 6)) @ a, q))
+    # the unassembled product agrees with the assembled mass matrix to rounding
+    assert np.allclose(bob.Mu(0, q, a), dense(bob.M(0, q), (6, 6)) @ a, rtol=1e-13, atol=0)
 
 
 def test_load_jacobians(small_model):
