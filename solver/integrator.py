@@ -5,7 +5,9 @@ The integrator knows nothing about beams. It sees a DAE ``M(q) u' = h(t, q, u) +
 
 ``nq, nla, M(t, q), Mu(t, q, a) = M(q) a, Mu_q(t, q, a) = d(M(q) a)/dq, h(t, q, u), h_q(t, q, u), h_u(t, q, u), g(t, q), g_q(t, q),
 W_la(t, q, la), W_la_q(t, q, la)`` (matrices as scipy.sparse), and optionally
-``length_coordinates`` (bool per coordinate; others are dimensionless, e.g. directors and angles).
+``length_coordinates`` (bool per coordinate; others are dimensionless, e.g. directors and angles),
+``residual(t, q, u, a, la)`` = ``(M a - h - W la, g)`` in one pass and ``iteration_matrix`` (see
+:meth:`solver.system.System.iteration_matrix`).
 
 Scheme, with the spectral radius at infinity rho_inf (notes, item 7)::
 
