@@ -26,7 +26,8 @@ to 4 % (a hundred times its value at the reduced points) near t = 12.2 s, the sp
 jumps tenfold and Newton fails even at dt / 8. ``stabilization`` = eps therefore moves a share eps of
 the axial and shear energy onto the full rule, ``W_Gamma = (1 - eps) W_reduced + eps W_full``: the
 drift then costs eps EA, which puts it far above 1/dt, where rho_inf damps it, at the price of a
-stiffening of about eps times the full rule's locking (eps = 0.01: +1.3 % torsional stiffness).
+stiffening of about eps times the full rule's locking (eps = 0.01, the default of
+:class:`solver.params.Discretization`: torsional stiffness +1.4 % against the open-coil value).
 """
 
 from __future__ import annotations

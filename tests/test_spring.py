@@ -36,7 +36,7 @@ def test_torsional_stiffness_under_a_small_axial_couple(weightless):
     dq = _static_response(weightless, moment=(0, 0, M))
     delta_fe = M / dq[ALPHA]
     _, delta_theory, _ = open_coiled(weightless.params.spring)
-    assert abs(delta_fe / delta_theory - 1) < 0.03   # measured: -0.01 %
+    assert abs(delta_fe / delta_theory - 1) < 0.03   # measured: +1.4 % (-0.01 % without the 1 % stabilization)
 
 
 def test_loaded_equilibrium_and_tangent_stiffness_match_love(paper_card):
