@@ -60,7 +60,7 @@ def _strains(rp, d, dp, J, cyc):
     return G, K
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def strains(q, eldof, N, dN, J):
     """Gamma[e, g, i] and K[e, g, i] at every Gauss point."""
     ne, ng, nn = N.shape
@@ -96,7 +96,7 @@ def _strain_gradients(rp, d, dp, J, cyc):
     return dS
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def internal_forces(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, nq):
     """f_int = -dE/dq with E = int W J dxi (paper eq. (2)), and the strain energy E.
 
@@ -212,7 +212,7 @@ def stiffness(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK):
     return Ke
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def ortho_constraints(q, eldof, N, w, nla):
     """g[6A + p] = int N_A (d_i . d_j - delta_ij) dxi for the pairs p = (i, j) (paper eq. (4))."""
     ne, ng, nn = N.shape
@@ -259,7 +259,7 @@ def ortho_jacobian(q, eldof, N, w):
     return Ge
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _multiplier_fields(lae, Ng, nn):
     """Lambda[i, j] at a Gauss point: the interpolated multiplier, weighted as d(d_i.d_j)/d(d_i)."""
     L = np.zeros((3, 3))
@@ -275,7 +275,7 @@ def _multiplier_fields(lae, Ng, nn):
     return L
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def ortho_forces(q, la, eldof, N, w, nq, nla):
     """W lambda = g_q^T lambda (the constraint forces on the directors) and g itself, in one pass."""
     ne, ng, nn = N.shape
@@ -331,7 +331,7 @@ def ortho_forces_jacobian(la, eldof, N, w):
     return Ke
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def nearest_rotations(d, o):
     """Per node a the rotation R nearest to d_i = R o_i (Procrustes): the orthogonal polar factor of
     M = sum_i d_i o_i^T, by Newton's iteration X <- (X + X^-T) / 2 (quadratic; M is close to a rotation

@@ -88,8 +88,11 @@ class GeneralizedAlpha:
     ``force_scale`` [N] and ``length_scale`` [m] make the convergence test consistent in units.
     A step has converged when every constraint is below ``gtol`` and either the Newton increment,
     measured as a displacement (beta' times the acceleration increment, dimensionless coordinates
-    times ``length_scale``; multipliers as beta' la / m), is below ``qtol`` [m], or every force row
-    (moment rows divided by ``length_scale``) is below ``rtol * force_scale``. The increment test is
+    times ``length_scale``; multipliers as beta' la / m), is below ``qtol`` [m] - or the error left
+    after it, estimated from the observed contraction theta of the last two increments as
+    theta / (1 - theta) times the increment (for theta < 1/2; the stopping test of simplified Newton
+    in Hairer & Wanner, Solving ODEs II, IV.8) - or every force row (moment rows divided by
+    ``length_scale``) is below ``rtol * force_scale``. The increment test is
     the one that matters for a slender beam: a nanometre of axial strain already costs EA/l * 1e-9 N.
     """
 
@@ -324,7 +327,8 @@ class GeneralizedAlpha:
                 return None, fr, gr         # an increment as large as the model itself: diverging
             f_prev, gx_prev = f, gx
             x = x_new
-            if step <= self.qtol:
+            theta = step / prev if it > 0 else 1.0        # the observed contraction
+            if step <= self.qtol or (theta < 0.5 and theta / (1 - theta) * step <= self.qtol):
                 # converged on the increment: accept x; its constraint residual is cheap to check
                 udot, la = x[:nq], x[nq:]
                 a, q, u = self._kinematics(s, udot)

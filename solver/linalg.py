@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.linalg import cython_lapack, lapack
+from scipy.linalg import cython_lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 
@@ -37,14 +37,27 @@ _dgbtrf = _lapack_function("dgbtrf", _INT, _INT, _INT, _INT, ctypes.c_void_p, _I
 
 
 def _band_factor(ab: np.ndarray, kl: int, ku: int) -> tuple[np.ndarray, int]:
-    """LAPACK dgbtrf in place on the Fortran-ordered band array ``ab``; (0-based pivots, info)."""
+    """LAPACK dgbtrf in place on the Fortran-ordered band array ``ab``; (LAPACK's 1-based pivots, info)."""
     ldab, n = ab.shape
     piv = np.zeros(n, dtype=np.int32)
     c = ctypes.c_int
     info = c(0)
     _dgbtrf(ctypes.byref(c(n)), ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)), ab.ctypes.data,
             ctypes.byref(c(ldab)), piv.ctypes.data, ctypes.byref(info))
-    return piv - 1, info.value
+    return piv, info.value
+
+
+_dgbtrs = _lapack_function("dgbtrs", ctypes.c_char_p, _INT, _INT, _INT, _INT, ctypes.c_void_p, _INT,
+                           ctypes.c_void_p, ctypes.c_void_p, _INT, _INT)
+
+
+def _band_solve(ab: np.ndarray, kl: int, ku: int, piv: np.ndarray, b: np.ndarray) -> None:
+    """LAPACK dgbtrs in place on ``b`` with the factors of :func:`_band_factor` (GIL released)."""
+    ldab, n = ab.shape
+    c = ctypes.c_int
+    info = c(0)
+    _dgbtrs(b"N", ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)), ctypes.byref(c(1)), ab.ctypes.data,
+            ctypes.byref(c(ldab)), piv.ctypes.data, b.ctypes.data, ctypes.byref(c(n)), ctypes.byref(info))
 
 
 @nb.njit(cache=True, nogil=True)
@@ -162,7 +175,8 @@ class BandLU:
         x = np.empty_like(b)
         if self.banded:
             lu, piv = self._lu
-            y, info = lapack.dgbtrs(lu, self.kl, self.ku, b[self.perm], piv)
+            y = b[self.perm]
+            _band_solve(lu, self.kl, self.ku, piv, y)
             x[self.perm] = y
         else:
             x[self.perm] = self._lu.solve(b[self.perm])

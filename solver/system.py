@@ -104,7 +104,7 @@ class Part:
         return None
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _rotate_triples(x, triples, R, transpose):
     y = x.copy()
     for k in range(triples.shape[0]):
