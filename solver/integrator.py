@@ -34,11 +34,72 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterator
 
+import numba as nb
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .linalg import BandLU
+
+
+@nb.njit(cache=True, nogil=True)
+def _newmark(q0, u0, a0, udot0, udot, am, af, beta, gamma, dt):
+    """(a, q, u) at the new step from its v' (the scheme's first three lines, module docstring)."""
+    n = q0.shape[0]
+    a, q, u = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        ai = (af * udot0[i] - am * a0[i] + (1 - af) * udot[i]) / (1 - am)
+        a[i] = ai
+        q[i] = q0[i] + dt * u0[i] + dt * dt * ((0.5 - beta) * a0[i] + beta * ai)
+        u[i] = u0[i] + dt * ((1 - gamma) * a0[i] + gamma * ai)
+    return a, q, u
+
+
+@nb.njit(cache=True, nogil=True)
+def _anderson(x, f, w, f_prev, gx_prev, dF, dG, stored, slot):
+    """Anderson-mixed update of the fixed-point map x -> g(x) = x + f (Walker & Ni 2011).
+
+    With ``stored`` >= 0 the pair (w (f - f_prev), g(x) - g_prev) goes into row ``slot`` of the ring
+    buffers dF, dG, and the ``stored`` pairs kept there give x_new = g(x) - dG^T gam with gam the
+    least-squares fit of w f by dF^T (Tikhonov 1e-14 trace); ``stored`` < 0 gives x_new = g(x).
+    Returns (x_new, g(x), the weighted max norm of x_new - x).
+    """
+    n = x.shape[0]
+    gx = x + f
+    x_new = gx.copy()
+    if stored >= 0:
+        for i in range(n):
+            dF[slot, i] = (f[i] - f_prev[i]) * w[i]
+            dG[slot, i] = gx[i] - gx_prev[i]
+        k = stored
+        A = np.zeros((k, k))
+        b = np.zeros(k)
+        for r in range(k):
+            for c in range(r, k):
+                v = 0.0
+                for i in range(n):
+                    v += dF[r, i] * dF[c, i]
+                A[r, c] = v
+                A[c, r] = v
+            v = 0.0
+            for i in range(n):
+                v += dF[r, i] * f[i] * w[i]
+            b[r] = v
+        tr = 0.0
+        for r in range(k):
+            tr += A[r, r]
+        for r in range(k):
+            A[r, r] += 1e-14 * tr
+        gam = np.linalg.solve(A, b)
+        for r in range(k):
+            for i in range(n):
+                x_new[i] -= gam[r] * dG[r, i]
+    step = 0.0
+    for i in range(n):
+        v = abs((x_new[i] - x[i]) * w[i])
+        if not v <= step:          # NaN propagates
+            step = v
+    return x_new, gx, step
 
 
 class StepError(RuntimeError):
@@ -164,11 +225,8 @@ class GeneralizedAlpha:
 
     # -- one step -------------------------------------------------------------------------------
     def _kinematics(self, s: State, udot):
-        am, af, b, g, dt = self.am, self.af, self.beta, self.gamma, self.dt
-        a = (af * s.udot - am * s.a + (1 - af) * udot) / (1 - am)
-        q = s.q + dt * s.u + dt**2 * ((0.5 - b) * s.a + b * a)
-        u = s.u + dt * ((1 - g) * s.a + g * a)
-        return a, q, u
+        return _newmark(s.q, s.u, s.a, s.udot, np.ascontiguousarray(udot), self.am, self.af, self.beta, self.gamma,
+                        self.dt)
 
     def _residual(self, t, q, u, udot, la):
         dae = self.dae
@@ -292,7 +350,9 @@ class GeneralizedAlpha:
     def _newton(self, s: State, t: float, fresh: bool, full: bool = False):
         nq = self.dae.nq
         x = self._predict(s) if not full else np.concatenate((s.udot, s.la))
-        dF, dG = [], []
+        n_aa = max(self.anderson, 1)
+        dF, dG = np.empty((n_aa, len(x))), np.empty((n_aa, len(x)))
+        stored = slot = 0
         f_prev = gx_prev = P = None
         prev = np.inf
         fr = gr = np.nan
@@ -309,20 +369,12 @@ class GeneralizedAlpha:
             if it == max_iter:
                 break
             f, P = self._solve(q, -np.concatenate((R, g / self.beta_p)), P)
-            gx = x + f
             if self.anderson and f_prev is not None:
-                dF.append((f - f_prev) * self._aa_weight)
-                dG.append(gx - gx_prev)
-                if len(dF) > self.anderson:
-                    dF.pop(0)
-                    dG.pop(0)
-                F = np.column_stack(dF)
-                FtF = F.T @ F
-                gam = np.linalg.solve(FtF + 1e-14 * np.trace(FtF) * np.eye(len(dF)), F.T @ (f * self._aa_weight))
-                x_new = gx - np.column_stack(dG) @ gam
+                stored = min(stored + 1, self.anderson)
+                x_new, gx, step = _anderson(x, f, self._aa_weight, f_prev, gx_prev, dF, dG, stored, slot)
+                slot = (slot + 1) % self.anderson
             else:
-                x_new = gx
-            step = float(np.abs((x_new - x) * self._aa_weight).max())
+                x_new, gx, step = _anderson(x, f, self._aa_weight, f, x, dF, dG, -1, 0)
             if not np.isfinite(step) or step > self.length_scale:
                 return None, fr, gr         # an increment as large as the model itself: diverging
             f_prev, gx_prev = f, gx
@@ -340,8 +392,7 @@ class GeneralizedAlpha:
                 a, q, u = self._kinematics(s, x[:nq])
                 self._factorize(t, q, u, x[:nq], x[nq:])
                 fresh = True
-                dF.clear()
-                dG.clear()
+                stored = slot = 0
                 f_prev = P = None
             prev = step
         return None, fr, gr

@@ -68,6 +68,41 @@ def _to_band(flat, dest, data):
         flat[dest[k]] = data[k]
 
 
+_blas_limited = False
+
+
+def single_threaded_blas() -> None:
+    """Limit the OpenBLAS libraries loaded in this process (SciPy's, whose LAPACK factors here, and
+    NumPy's) to one thread each, once.
+
+    The band factorization and solves gain nothing from a second BLAS thread at this size (measured:
+    dgbtrf 3.9 ms on one thread, 4.1-4.3 ms on two), and the second thread spins on the core the app's
+    GUI and server threads need. Linux only (the libraries are found in /proc/self/maps); elsewhere
+    it does nothing.
+    """
+    global _blas_limited
+    if _blas_limited:
+        return
+    _blas_limited = True
+    try:
+        with open("/proc/self/maps") as f:
+            paths = {line.split()[-1] for line in f if "openblas" in line and "/" in line}
+    except OSError:
+        return
+    for path in sorted(paths):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+                     "openblas_set_num_threads64_", "openblas_set_num_threads"):
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn.argtypes, fn.restype = [ctypes.c_int], None
+                fn(1)
+                break
+
+
 def bandwidths(pattern: sp.spmatrix, perm: np.ndarray) -> tuple[int, int]:
     """(kl, ku) of ``pattern[perm][:, perm]``.
 
@@ -111,7 +146,8 @@ class BandLU:
     """LU of sparse matrices that share one pattern: ``factor(J)`` then ``solve(b)``.
 
     The ordering, the band widths and the map from ``J.data`` (CSC, sorted indices) into LAPACK band
-    storage are rebuilt only when the pattern changes. A singular matrix raises RuntimeError.
+    storage are rebuilt only when the pattern changes. A singular matrix raises RuntimeError. The
+    first BandLU limits the process's OpenBLAS to one thread (:func:`single_threaded_blas`).
 
     >>> A = sp.csc_matrix(np.array([[4.0, 1, 0], [1, 3, 0], [0, 0, 2]]))
     >>> lu = BandLU(); lu.factor(A); np.allclose(A @ lu.solve(np.ones(3)), 1)
@@ -121,6 +157,7 @@ class BandLU:
     max_band_fill = 8.0      # band storage at most this many times the nonzeros, else SuperLU
 
     def __init__(self):
+        single_threaded_blas()
         self._indptr = self._indices = None
         self._seen = None          # the index array of the last matrix (assemblers reuse theirs)
 
