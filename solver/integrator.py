@@ -56,6 +56,30 @@ def _newmark(q0, u0, a0, udot0, udot, am, af, beta, gamma, dt):
 
 
 @nb.njit(cache=True, nogil=True)
+def _spd_solve(A, b):
+    """x with A x = b for a small symmetric positive definite A (Cholesky; A is overwritten)."""
+    k = b.shape[0]
+    for j in range(k):
+        for i in range(j):
+            A[j, j] -= A[j, i] * A[j, i]
+        A[j, j] = np.sqrt(A[j, j])
+        for r in range(j + 1, k):
+            for i in range(j):
+                A[r, j] -= A[r, i] * A[j, i]
+            A[r, j] /= A[j, j]
+    x = b.copy()
+    for j in range(k):
+        for i in range(j):
+            x[j] -= A[j, i] * x[i]
+        x[j] /= A[j, j]
+    for j in range(k - 1, -1, -1):
+        for i in range(j + 1, k):
+            x[j] -= A[i, j] * x[i]
+        x[j] /= A[j, j]
+    return x
+
+
+@nb.njit(cache=True, nogil=True)
 def _anderson(x, f, w, f_prev, gx_prev, dF, dG, stored, slot):
     """Anderson-mixed update of the fixed-point map x -> g(x) = x + f (Walker & Ni 2011).
 
@@ -88,12 +112,13 @@ def _anderson(x, f, w, f_prev, gx_prev, dF, dG, stored, slot):
         tr = 0.0
         for r in range(k):
             tr += A[r, r]
-        for r in range(k):
-            A[r, r] += 1e-14 * tr
-        gam = np.linalg.solve(A, b)
-        for r in range(k):
-            for i in range(n):
-                x_new[i] -= gam[r] * dG[r, i]
+        if tr > 0.0:                   # (no differences at all: an iteration that has stopped moving)
+            for r in range(k):
+                A[r, r] += 1e-14 * tr
+            gam = _spd_solve(A, b)
+            for r in range(k):
+                for i in range(n):
+                    x_new[i] -= gam[r] * dG[r, i]
     step = 0.0
     for i in range(n):
         v = abs((x_new[i] - x[i]) * w[i])

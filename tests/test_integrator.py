@@ -114,6 +114,27 @@ def test_trapezoidal_limit_conserves_energy():
     assert np.all(E <= E[0] + 1e-12) and E[-1] < E[0] - 1e-3 * work   # dissipative: never above the start
 
 
+def test_stopping_test_estimates_the_error_left():
+    # plain simplified Newton (no Anderson) on a kept matrix contracts linearly; the iteration stops
+    # once theta/(1 - theta) |dx| <= qtol (Hairer & Wanner), against the same steps converged to 1e-14
+    dae = CartesianPendulum()
+    qtol = 1e-8
+    loose = GeneralizedAlpha(dae, 2e-2, 0.5, force_scale=9.81, length_scale=1.0, qtol=qtol, rtol=1e-14, gtol=1e-3,
+                             anderson=0)
+    tight = GeneralizedAlpha(dae, 2e-2, 0.5, force_scale=9.81, length_scale=1.0, qtol=1e-14, rtol=1e-14, gtol=1e-14)
+    s = tight.initial_state(0.0, np.array([np.sin(THETA0), -np.cos(THETA0)]), np.zeros(2))
+    errors = []
+    for _ in range(50):
+        a = loose.step(s)
+        tight._lu = None
+        b = tight.step(s)
+        errors.append(np.abs((np.r_[a.udot, a.la] - np.r_[b.udot, b.la]) * loose._aa_weight).max())
+        s = b
+    # the estimate is first order in the variation of theta between iterations: within a factor 2,
+    # and it stops early rather than iterating far below the tolerance
+    assert qtol / 100 < max(errors) < 2 * qtol
+
+
 def test_failed_step_names_time_residual_and_step():
     dae = CartesianPendulum()
     ig = GeneralizedAlpha(dae, 1e-2, 0.5, max_iter=1, qtol=1e-30, rtol=1e-30, gtol=1e-30)
