@@ -57,11 +57,14 @@ def _newmark(q0, u0, a0, udot0, udot, am, af, beta, gamma, dt):
 
 @nb.njit(cache=True, nogil=True)
 def _spd_solve(A, b):
-    """x with A x = b for a small symmetric positive definite A (Cholesky; A is overwritten)."""
+    """(x with A x = b, True) for a small symmetric positive definite A by Cholesky (A is overwritten);
+    (b, False) if a pivot is not positive (A numerically singular)."""
     k = b.shape[0]
     for j in range(k):
         for i in range(j):
             A[j, j] -= A[j, i] * A[j, i]
+        if not A[j, j] > 0.0:
+            return b, False
         A[j, j] = np.sqrt(A[j, j])
         for r in range(j + 1, k):
             for i in range(j):
@@ -76,7 +79,7 @@ def _spd_solve(A, b):
         for i in range(j + 1, k):
             x[j] -= A[i, j] * x[i]
         x[j] /= A[j, j]
-    return x
+    return x, True
 
 
 @nb.njit(cache=True, nogil=True)
@@ -112,13 +115,14 @@ def _anderson(x, f, w, f_prev, gx_prev, dF, dG, stored, slot):
         tr = 0.0
         for r in range(k):
             tr += A[r, r]
-        if tr > 0.0:                   # (no differences at all: an iteration that has stopped moving)
+        if tr > 0.0:                   # (else no differences at all: an iteration that stopped moving)
             for r in range(k):
                 A[r, r] += 1e-14 * tr
-            gam = _spd_solve(A, b)
-            for r in range(k):
-                for i in range(n):
-                    x_new[i] -= gam[r] * dG[r, i]
+            gam, ok = _spd_solve(A, b)
+            if ok:
+                for r in range(k):
+                    for i in range(n):
+                        x_new[i] -= gam[r] * dG[r, i]
     step = 0.0
     for i in range(n):
         v = abs((x_new[i] - x[i]) * w[i])

@@ -9,7 +9,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.integrate import solve_ivp
 
-from solver.integrator import GeneralizedAlpha, StepError, parameters
+from solver.integrator import GeneralizedAlpha, StepError, _anderson, parameters
 
 
 class CartesianPendulum:
@@ -133,6 +133,22 @@ def test_stopping_test_estimates_the_error_left():
     # the estimate is first order in the variation of theta between iterations: within a factor 2,
     # and it stops early rather than iterating far below the tolerance
     assert qtol / 100 < max(errors) < 2 * qtol
+
+
+def test_anderson_update_is_the_least_squares_mix():
+    # against numpy's least squares: gam = argmin |w f - dF^T gam|, x_new = x + f - dG^T gam
+    rng = np.random.default_rng(1)
+    n, m = 40, 4
+    x, f, f_prev, gx_prev, w = (rng.standard_normal(n) for _ in range(5))
+    w = np.abs(w) + 0.1
+    dF, dG = rng.standard_normal((m, n)), rng.standard_normal((m, n))
+    x_new, gx, step = _anderson(x, f, w, f_prev, gx_prev, dF, dG, 3, 2)    # 3 pairs, the newest in row 2
+    assert np.allclose(dF[2], (f - f_prev) * w) and np.allclose(dG[2], x + f - gx_prev)
+    gam = np.linalg.lstsq(dF[:3].T, f * w, rcond=None)[0]
+    assert np.allclose(x_new, x + f - dG[:3].T @ gam, rtol=1e-10, atol=1e-12)
+    assert np.isclose(step, np.abs((x_new - x) * w).max())
+    x_new, _, _ = _anderson(x, f, w, f, x, dF, dG, -1, 0)                    # no history: the plain step
+    assert np.array_equal(x_new, x + f)
 
 
 def test_failed_step_names_time_residual_and_step():
