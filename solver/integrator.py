@@ -21,7 +21,8 @@ Scheme, with the spectral radius at infinity rho_inf (notes, item 7)::
 Newton runs on (v'_{n+1}, la_{n+1}); the constraint rows are divided by beta' = dt^2 beta (1 - alpha_f)
 / (1 - alpha_m), which makes the iteration matrix ``[[M + beta' K + gamma' D, -W], [G, 0]]``
 well scaled for every dt. The matrix is exact; its LU factorization is kept across iterations and
-steps while Newton contracts, and refreshed when it does not. A DAE that says how its vectors turn
+steps while Newton contracts, and refreshed when it does not - or, at the start of a step, once the
+extra iterations the old matrix costs outweigh a new one (``factorization_cost``). A DAE that says how its vectors turn
 (``corotation(q_ref, q)``, an orthogonal P with J(q) ~ P J(q_ref) P^T) lets an old factorization
 follow a spring that twists by several radians: without it the pendulum needs a new matrix nearly
 every step once it spins, with it one every few dozen (while the bob does not also wobble). Anderson acceleration of the simplified
@@ -189,7 +190,7 @@ class GeneralizedAlpha:
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
                  rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.5,
                  anderson: int = 4, qtol: float = 1e-8, predictor: str = "quadratic",
-                 max_halvings: int = 3):
+                 max_halvings: int = 3, factorization_cost: float = 10.0):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is out of range: must be > 0")
         self.dae = dae
@@ -212,6 +213,8 @@ class GeneralizedAlpha:
         self.predictor = predictor
         self._prev = None
         self.max_halvings = max_halvings
+        self.factorization_cost = factorization_cost   # [Newton iterations]; 0: refresh only when stalled
+        self._last_iterations = self._factored_at = 0
         self._depth = 0
         self._half = None
         self._corotate = hasattr(dae, "corotation")
@@ -283,6 +286,7 @@ class GeneralizedAlpha:
         J = self.iteration_matrix(t, q, u, udot, la)
         self.stats.jacobians += 1
         self.stats.factorizations += 1
+        self._factored_at = self.stats.steps
         try:
             lu = BandLU() if self._band is None else self._band
             lu.factor(J)
@@ -291,6 +295,14 @@ class GeneralizedAlpha:
         except RuntimeError as exc:             # BandLU: "Factor is exactly singular"
             self._lu = None
             raise StepError(t, np.inf, self.dt, f"the iteration matrix is singular ({exc})") from None
+
+    def _worth_refreshing(self) -> bool:
+        """Refresh the kept matrix at the start of this step? Its cost is ``factorization_cost`` Newton
+        iterations; the matrix costs (last step's iterations - 2, what a fresh one needs) extra per step
+        now, after serving ``age`` steps. For an extra cost growing linearly with age the cost per step
+        is least for a refresh once extra * age reaches twice the factorization's cost."""
+        age = self.stats.steps - self._factored_at
+        return bool(self.factorization_cost) and (self._last_iterations - 2) * age >= 2 * self.factorization_cost
 
     def _solve(self, q, rhs, P=None):
         """Newton increment with the kept factorization, turned to the current configuration when the
@@ -348,6 +360,10 @@ class GeneralizedAlpha:
             try:
                 if retry or self._lu is None:
                     self._factorize(t, *self._kinematics(s, s.udot)[1:], s.udot, s.la)
+                elif self._worth_refreshing():
+                    x = self._predict(s)
+                    nq = self.dae.nq
+                    self._factorize(t, *self._kinematics(s, x[:nq])[1:], x[:nq], x[nq:])
                 result, fr, gr = self._newton(s, t, fresh=retry, full=retry)
             except StepError:
                 if retry:
@@ -357,6 +373,7 @@ class GeneralizedAlpha:
                 # (v', la) of the last steps, newest first, for the next predictor
                 older = self._prev[1][:1] if self._prev is not None and self._prev[0] == s.t else []
                 self._prev = (result.t, [np.concatenate((s.udot, s.la))] + older)
+                self._last_iterations = result.iterations
                 return result
         self._lu = None
         finite = np.isfinite(fr) and np.isfinite(gr)
