@@ -95,11 +95,18 @@ def test_serve_in_a_browser():
                 page.goto(f"http://127.0.0.1:{port}")
                 page.get_by_text("displacement =").first.wait_for(timeout=120_000)
                 t1, z1, a1 = readout(page)
+                deadline = time.monotonic() + 60        # a cold numba cache compiles for a few seconds
                 time.sleep(4.0)
+                while (t2 := readout(page)[0]) <= t1 + 0.5 and time.monotonic() < deadline:
+                    time.sleep(0.2)
                 t2, z2, a2 = readout(page)
                 assert t2 > t1, "the simulated time on the page did not advance"
                 assert (z2, a2) != (z1, a1), "the bob's pose streamed to the page did not change"
                 page.screenshot(path=str(ARTIFACTS / "serve.png"))
+                # let the first run play 2 s, so that a restarted run's clock is recognisably below it
+                deadline = time.monotonic() + 60
+                while (t_old := readout(page)[0]) < 2.0 and time.monotonic() < deadline:
+                    time.sleep(0.2)
 
                 slider = page.get_by_role("slider").first      # the nut eccentricity [mm]
                 before = float(slider.get_attribute("aria-valuenow"))
@@ -116,7 +123,7 @@ def test_serve_in_a_browser():
                 t3, _, _ = readout(page)
                 time.sleep(3.0)
                 t4, z4, a4 = readout(page)
-                assert t3 < t2, "the page still shows the old run's clock"
+                assert t3 < t_old, "the page still shows the old run's clock"
                 assert t4 > t3, "the restarted run does not play"
             finally:
                 ctx.close()
