@@ -109,10 +109,23 @@ class Trajectory:
                             spring_frames=self.spring_frames, z_equilibrium=self.z_equilibrium)
 
 
+def pulled_down(model: Pendulum, equilibrium, displacement: float, twist: float) -> np.ndarray:
+    """The static configuration with the bob held ``displacement`` [m] below and ``twist`` [rad] turned
+    from the equilibrium (the start ``equilibrium``); a failed static solve raises SimulationError."""
+    try:
+        state, _ = model.prescribed_state(equilibrium, -displacement, twist)
+    except ConvergenceError as exc:
+        raise SimulationError(f"pulled-down start state failed: {exc}") from None
+    return state.q
+
+
 class Run:
     """A prepared run of ``model``: its initial state, the integrator and the equilibrium height."""
 
-    def __init__(self, model: Pendulum, settings: RunSettings, equilibrium=None):
+    def __init__(self, model: Pendulum, settings: RunSettings, equilibrium=None, start_q: np.ndarray | None = None):
+        """``equilibrium`` and, for ``start = equilibrium``, the pulled-down start configuration
+        ``start_q`` may be passed in when already known (they depend on the statics only, not on the
+        bob's inertia; the app keeps them across restarts)."""
         settings.validate()
         self.model, self.settings = model, settings
         system = model.system
@@ -123,12 +136,10 @@ class Run:
         self.z_equilibrium = float(self.equilibrium.q[model.bob.my_qDOF][Z])
         if settings.start == "unloaded":
             q0 = system.q0.copy()
+        elif start_q is not None:
+            q0 = np.array(start_q, dtype=float)
         else:
-            try:
-                state, _ = model.prescribed_state(self.equilibrium, -settings.displacement, settings.twist)
-            except ConvergenceError as exc:
-                raise SimulationError(f"pulled-down start state failed: {exc}") from None
-            q0 = state.q
+            q0 = pulled_down(model, self.equilibrium, settings.displacement, settings.twist)
         self.integrator = GeneralizedAlpha(system, settings.dt, settings.rho_inf,
                                            force_scale=model.force_scale, length_scale=model.length_scale)
         self.state0 = self.integrator.initial_state(0.0, q0, np.zeros(system.nq))

@@ -60,6 +60,22 @@ def test_frames_arrive_in_time_order_and_a_restart_discards_the_old_run(statics)
         s.stop()
 
 
+def test_the_pulled_down_start_is_solved_once_for_every_eccentricity():
+    # the nuts change the bob's inertia, not its weight: the held static state is the same for every
+    # e (against a fresh static solve at another e, to the statics' tolerance), so a slider restart skips it
+    from solver.pendulum import Pendulum
+    from solver.simulation import pulled_down
+    own = Statics()
+    live = LiveSettings(eccentricity=0.009, displacement=0.02, twist=0.1)
+    m1 = Pendulum(PARAMS.with_values(bob={"eccentricity": 0.009}))
+    m2 = Pendulum(PARAMS.with_values(bob={"eccentricity": 0.013}))
+    q1 = own.start_q(m1, live)
+    assert own.start_q(m2, live) is q1
+    fresh = pulled_down(m2, own.equilibrium(m2), 0.02, 0.1)
+    assert np.abs(fresh - q1).max() < 1e-9
+    assert own.start_q(m1, LiveSettings(eccentricity=0.009, start="unloaded")) is None
+
+
 def test_the_clock_never_runs_past_the_newest_finished_frame(statics):
     s = LiveSession(PARAMS, LiveSettings(eccentricity=PARAMS.bob.eccentricity), statics)
     try:

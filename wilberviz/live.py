@@ -27,7 +27,7 @@ import numpy as np
 from solver.integrator import StepError
 from solver.params import ParameterError, Parameters
 from solver.pendulum import ALPHA, Z, Pendulum, StaticState, Tuning, statics_key, tuning
-from solver.simulation import Frame, Run, RunSettings, SimulationError
+from solver.simulation import Frame, Run, RunSettings, SimulationError, pulled_down
 from solver.statics import ConvergenceError
 
 LIVE_DT = 2.5e-3           # [s] see benchmarks/live.py: the bob's path stays within 1 mm of dt 5e-4
@@ -79,6 +79,7 @@ class Statics:
         self._lock = threading.Lock()
         self._eq: dict = {}
         self._tuning: dict = {}
+        self._start: dict = {}
 
     def equilibrium(self, model: Pendulum) -> StaticState:
         key = statics_key(model.params)
@@ -94,6 +95,20 @@ class Statics:
             if key not in self._tuning:
                 self._tuning[key] = tuning(model, eq)
             return self._tuning[key]
+
+    def start_q(self, model: Pendulum, live: "LiveSettings") -> np.ndarray | None:
+        """The pulled-down, turned start configuration of ``live`` (None for the paper's release),
+        computed once per statics, displacement and twist: the nut slider needs no static solve."""
+        if live.start != "equilibrium":
+            return None
+        key = (statics_key(model.params), live.displacement, live.twist)
+        eq = self.equilibrium(model)
+        with self._lock:
+            if key not in self._start:
+                if len(self._start) >= 32:                    # a dragged displacement slider: keep the last few
+                    self._start.pop(next(iter(self._start)))
+                self._start[key] = pulled_down(model, eq, live.displacement, live.twist)
+            return self._start[key]
 
     def cached_tuning(self, params: Parameters) -> Tuning | None:
         return self._tuning.get(statics_key(params))
@@ -128,7 +143,7 @@ class Worker(threading.Thread):
             qb = eq.q[model.bob.my_qDOF]
             self.z_eq, self.alpha_eq = float(qb[Z]), float(qb[ALPHA])
             self.E_eq = model.system.energies(0.0, eq.q, np.zeros_like(eq.q))
-            run = Run(model, self.live.run_settings(), equilibrium=eq)
+            run = Run(model, self.live.run_settings(), equilibrium=eq, start_q=self.statics.start_q(model, self.live))
             self.status = "running"
             tick = time.perf_counter()
             for _row, _res, frame in run.frames(stop=self._halt.is_set, rows=False):
