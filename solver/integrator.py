@@ -22,12 +22,12 @@ Newton runs on (v'_{n+1}, la_{n+1}); the constraint rows are divided by beta' = 
 / (1 - alpha_m), which makes the iteration matrix ``[[M + beta' K + gamma' D, -W], [G, 0]]``
 well scaled for every dt. The matrix is exact; its LU factorization is kept across iterations and
 steps while Newton contracts, and refreshed when it does not - or, at the start of a step, once the
-extra iterations the old matrix costs outweigh a new one (``factorization_cost``). A DAE that says how its vectors turn
-(``corotation(q_ref, q)``, an orthogonal P with J(q) ~ P J(q_ref) P^T) lets an old factorization
-follow a spring that twists by several radians: without it the pendulum needs a new matrix nearly
-every step once it spins, with it one every few dozen (while the bob does not also wobble). Anderson acceleration of the simplified
-Newton iteration (a small least-squares problem per iteration) keeps the iteration converging with an
-older matrix.
+extra iterations the old matrix costs outweigh a new one (``factorization_cost``). A DAE that says how
+its vectors turn (``corotation(q_ref, q)``, an orthogonal P with J(q) ~ P J(q_ref) P^T) lets an old
+factorization follow a spring that twists by several radians: without it the pendulum needs a new
+matrix nearly every step once it spins, with it one every few dozen (while the bob does not also
+wobble). Anderson acceleration of the simplified Newton iteration (a small least-squares problem per
+iteration) keeps the iteration converging with an older matrix.
 """
 
 from __future__ import annotations
@@ -296,6 +296,12 @@ class GeneralizedAlpha:
             self._lu = None
             raise StepError(t, np.inf, self.dt, f"the iteration matrix is singular ({exc})") from None
 
+    def _factorize_at(self, s: State, t: float, x: np.ndarray) -> None:
+        """Refresh the factorization at the iterate x = (v', la) of the step from ``s`` to ``t``."""
+        nq = self.dae.nq
+        _, q, u = self._kinematics(s, x[:nq])
+        self._factorize(t, q, u, x[:nq], x[nq:])
+
     def _worth_refreshing(self) -> bool:
         """Refresh the kept matrix at the start of this step? Its cost is ``factorization_cost`` Newton
         iterations; the matrix costs (last step's iterations - 2, what a fresh one needs) extra per step
@@ -359,11 +365,9 @@ class GeneralizedAlpha:
         for retry in (False, True):
             try:
                 if retry or self._lu is None:
-                    self._factorize(t, *self._kinematics(s, s.udot)[1:], s.udot, s.la)
+                    self._factorize_at(s, t, np.concatenate((s.udot, s.la)))
                 elif self._worth_refreshing():
-                    x = self._predict(s)
-                    nq = self.dae.nq
-                    self._factorize(t, *self._kinematics(s, x[:nq])[1:], x[:nq], x[nq:])
+                    self._factorize_at(s, t, self._predict(s))
                 result, fr, gr = self._newton(s, t, fresh=retry, full=retry)
             except StepError:
                 if retry:
@@ -435,8 +439,7 @@ class GeneralizedAlpha:
                     return self._accept(t, q, u, a, udot, la, it + 1, gr), fr, gr
             elif it > 0 and step > self.contraction * prev and step > 10 * self.qtol and (full or not fresh):
                 # the old matrix no longer contracts (a failed attempt refreshes it as often as needed)
-                a, q, u = self._kinematics(s, x[:nq])
-                self._factorize(t, q, u, x[:nq], x[nq:])
+                self._factorize_at(s, t, x)
                 fresh = True
                 stored = slot = 0
                 f_prev = P = None
