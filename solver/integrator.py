@@ -27,7 +27,9 @@ its vectors turn (``corotation(q_ref, q)``, an orthogonal P with J(q) ~ P J(q_re
 factorization follow a spring that twists by several radians: without it the pendulum needs a new
 matrix nearly every step once it spins, with it one every few dozen (while the bob does not also
 wobble). Anderson acceleration of the simplified Newton iteration (a small least-squares problem per
-iteration) keeps the iteration converging with an older matrix.
+iteration) keeps the iteration converging with an older matrix. The solves use the factors rounded to
+single precision where that agrees with double precision (``single_precision_solves``, see
+:mod:`solver.linalg`): half the memory read per solve, the same converged steps.
 """
 
 from __future__ import annotations
@@ -190,7 +192,7 @@ class GeneralizedAlpha:
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
                  rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.5,
                  anderson: int = 4, qtol: float = 1e-8, predictor: str = "quadratic",
-                 max_halvings: int = 3, factorization_cost: float = 10.0):
+                 max_halvings: int = 3, factorization_cost: float = 10.0, single_precision_solves: bool = True):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is out of range: must be > 0")
         self.dae = dae
@@ -214,6 +216,8 @@ class GeneralizedAlpha:
         self._prev = None
         self.max_halvings = max_halvings
         self.factorization_cost = factorization_cost   # [Newton iterations]; 0: refresh only when stalled
+        self.single_precision_solves = single_precision_solves   # see solver.linalg (never in a retried step)
+        self._retrying = False
         self._last_iterations = self._factored_at = 0
         self._depth = 0
         self._half = None
@@ -288,8 +292,8 @@ class GeneralizedAlpha:
         self.stats.factorizations += 1
         self._factored_at = self.stats.steps
         try:
-            lu = BandLU() if self._band is None else self._band
-            lu.factor(J)
+            lu = BandLU(weights=self._aa_weight) if self._band is None else self._band
+            lu.factor(J, single=self.single_precision_solves and not self._retrying)
             self._band = lu
             self._lu = (lu, q.copy())
         except RuntimeError as exc:             # BandLU: "Factor is exactly singular"
@@ -358,11 +362,12 @@ class GeneralizedAlpha:
         across iterations and steps while the scaled error contracts by ``contraction`` per iteration;
         otherwise it is refreshed at the current iterate. A step that
         fails is retried once from the predictor with a fresh matrix, twice the iterations and the
-        matrix refreshed whenever the contraction stalls (Newton proper).
+        matrix refreshed whenever the contraction stalls (Newton proper), and solves in double precision.
         """
         t = s.t + self.dt
         fr = gr = np.nan
         for retry in (False, True):
+            self._retrying = retry
             try:
                 if retry or self._lu is None:
                     self._factorize_at(s, t, np.concatenate((s.udot, s.la)))

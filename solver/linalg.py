@@ -7,6 +7,17 @@ position of its neighbours, which interleaves the multipliers with the coordinat
 :class:`BandLU` computes it once per pattern and factors every matrix of that pattern with LAPACK's
 ``dgbtrf`` (partial pivoting), about three times faster than SuperLU on the same matrix. Matrices
 whose band would be much larger than their nonzeros fall back to SuperLU in the same order.
+
+Single-precision solves (``factor(J, single=True)``): the factors, computed in double precision, are
+also kept rounded to float32 and the solves run on those (``sgbtrs``), which reads half the memory -
+at the pendulum's size the band is 4 MB, and a solve is bound by reading it. This is for the solves of
+a simplified Newton iteration, whose residual stays in double precision: a rounded factor is one more
+small error of the iteration matrix, which changes the contraction, not the converged solution. The
+first solve after each factorization is done both ways; if the float32 result differs from the float64
+one by more than ``single_tolerance`` (relative, in the max norm weighted by ``weights``), the solves
+of that factorization stay in double precision. The default 0.05 adds at most about that much to the
+iteration's contraction per step, against the 0.5 at which the integrator refreshes its matrix; at the
+pendulum's matrix the float32 error is 0.8 to 1.7 %.
 """
 
 from __future__ import annotations
@@ -47,16 +58,20 @@ def _band_factor(ab: np.ndarray, kl: int, ku: int) -> tuple[np.ndarray, int]:
     return piv, info.value
 
 
-_dgbtrs = _lapack_function("dgbtrs", ctypes.c_char_p, _INT, _INT, _INT, _INT, ctypes.c_void_p, _INT,
-                           ctypes.c_void_p, ctypes.c_void_p, _INT, _INT)
+_GBTRS_ARGS = (ctypes.c_char_p, _INT, _INT, _INT, _INT, ctypes.c_void_p, _INT, ctypes.c_void_p, ctypes.c_void_p,
+               _INT, _INT)
+_gbtrs = {np.dtype(np.float64): _lapack_function("dgbtrs", *_GBTRS_ARGS),
+          np.dtype(np.float32): _lapack_function("sgbtrs", *_GBTRS_ARGS)}
 
 
 def _band_solve(ab: np.ndarray, kl: int, ku: int, piv: np.ndarray, b: np.ndarray) -> None:
-    """LAPACK dgbtrs in place on ``b`` with the factors of :func:`_band_factor` (GIL released)."""
+    """LAPACK dgbtrs (sgbtrs for float32 ``ab`` and ``b``) in place on ``b`` with the factors of
+    :func:`_band_factor` (GIL released)."""
+    assert ab.dtype == b.dtype
     ldab, n = ab.shape
     c = ctypes.c_int
     info = c(0)
-    _dgbtrs(b"N", ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)), ctypes.byref(c(1)), ab.ctypes.data,
+    _gbtrs[ab.dtype](b"N", ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)), ctypes.byref(c(1)), ab.ctypes.data,
             ctypes.byref(c(ldab)), piv.ctypes.data, b.ctypes.data, ctypes.byref(c(n)), ctypes.byref(info))
 
 
@@ -152,14 +167,23 @@ class BandLU:
     >>> A = sp.csc_matrix(np.array([[4.0, 1, 0], [1, 3, 0], [0, 0, 2]]))
     >>> lu = BandLU(); lu.factor(A); np.allclose(A @ lu.solve(np.ones(3)), 1)
     True
+    >>> lu.factor(A, single=True); x = lu.solve(np.ones(3)); x = lu.solve(np.ones(3)); lu.solving_in_single
+    True
+    >>> bool(np.abs(A @ x - 1).max() < 1e-6)
+    True
     """
 
     max_band_fill = 8.0      # band storage at most this many times the nonzeros, else SuperLU
 
-    def __init__(self):
+    def __init__(self, weights: np.ndarray | None = None, single_tolerance: float = 0.05):
         single_threaded_blas()
         self._indptr = self._indices = None
         self._seen = None          # the index array of the last matrix (assemblers reuse theirs)
+        self.weights = weights
+        self.single_tolerance = single_tolerance
+        self._ab32 = None
+        self.solving_in_single = False    # the solves of the current factorization use the float32 factors
+        self.single_error = np.nan        # the first solve's relative float32 error (NaN: not compared)
 
     def _prepare(self, J: sp.csc_matrix) -> None:
         n = J.shape[0]
@@ -190,7 +214,9 @@ class BandLU:
         return (len(J.indptr) == len(self._indptr) and J.nnz == len(self._indices)
                 and np.array_equal(J.indptr, self._indptr) and np.array_equal(J.indices, self._indices))
 
-    def factor(self, J: sp.spmatrix) -> None:
+    def factor(self, J: sp.spmatrix, single: bool = False) -> None:
+        """Factor J (see the class docstring); ``single``: solve with float32 factors where they agree
+        with the float64 ones (module docstring)."""
         J = sp.csc_matrix(J)
         if J.indices is not self._seen:
             J.sort_indices()
@@ -204,17 +230,38 @@ class BandLU:
             if info > 0:
                 raise RuntimeError(f"Factor is exactly singular (pivot {info})")
             self._lu = (ab, piv)
+            self._ab32 = np.asfortranarray(ab, dtype=np.float32) if single else None
         else:
             Jp = sp.csc_matrix((J.data[self._gather], self._p_indices, self._p_indptr), shape=J.shape)
             self._lu = spla.splu(Jp, permc_spec="NATURAL", diag_pivot_thresh=0.1)
+            self._ab32 = None
+        self.solving_in_single = False
+        self.single_error = np.nan
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         x = np.empty_like(b)
         if self.banded:
             lu, piv = self._lu
             y = b[self.perm]
-            _band_solve(lu, self.kl, self.ku, piv, y)
+            if self.solving_in_single:
+                y32 = y.astype(np.float32)
+                _band_solve(self._ab32, self.kl, self.ku, piv, y32)
+                y = y32
+            else:
+                _band_solve(lu, self.kl, self.ku, piv, y)
+                if self._ab32 is not None and np.isnan(self.single_error):
+                    self._compare_single(y, b)
             x[self.perm] = y
         else:
             x[self.perm] = self._lu.solve(b[self.perm])
         return x
+
+    def _compare_single(self, y: np.ndarray, b: np.ndarray) -> None:
+        """Decide on the float32 factors from the first solve: y is its float64 result (permuted)."""
+        y32 = b[self.perm].astype(np.float32)
+        _band_solve(self._ab32, self.kl, self.ku, self._lu[1], y32)
+        w = np.ones_like(y) if self.weights is None else self.weights[self.perm]
+        scale = np.abs(w * y).max()
+        err = np.abs(w * (y32 - y)).max()
+        self.single_error = float(err / scale) if scale > 0 else (0.0 if err == 0 else np.inf)
+        self.solving_in_single = self.single_error <= self.single_tolerance   # (False for NaN)

@@ -71,3 +71,39 @@ def test_singular_matrix_is_an_error():
     A = sp.csc_matrix(np.array([[1.0, 2.0, 0.0], [2.0, 4.0, 0.0], [0.0, 0.0, 1.0]]))
     with pytest.raises(RuntimeError, match="singular"):
         BandLU().factor(A)
+
+
+def test_single_precision_solves_where_they_agree_with_double():
+    rng = np.random.default_rng(3)
+    K = chain_kkt(40, rng)
+    lu = BandLU()
+    lu.factor(K, single=True)
+    b = rng.standard_normal(K.shape[0])
+    x_ref = np.linalg.solve(K.toarray(), b)
+    scale = np.abs(x_ref).max()
+    # the first solve is the double one (and compares): backward stable, as above
+    assert np.abs(lu.solve(b) - x_ref).max() <= 1e-10 * scale
+    assert lu.solving_in_single and 0 < lu.single_error <= lu.single_tolerance
+    b2 = rng.standard_normal(K.shape[0])
+    x2_ref = np.linalg.solve(K.toarray(), b2)
+    err = np.abs(lu.solve(b2) - x2_ref).max() / np.abs(x2_ref).max()
+    # float32 factors: the rounding (6e-8 relative) amplified at most by the condition number
+    assert 1e-12 < err <= 6e-8 * np.linalg.cond(K.toarray())
+
+
+def test_single_precision_is_judged_in_the_callers_weighted_norm():
+    # x = (1, 1e8): in float32 the small component is lost (b1 = 1e8 + 1 rounds to 1e8). Unweighted
+    # that is a 1e-8 relative error, and single precision is used; weighted by (1e8, 1) - the
+    # small component matters as much as the large one - it is refused, and the solves stay exact.
+    A = sp.csc_matrix(np.array([[1.0, 1.0], [0.0, 1e-8]]))
+    b = np.array([1e8 + 1, 1.0])
+    lu = BandLU()
+    lu.factor(A, single=True)
+    lu.solve(b)
+    assert lu.solving_in_single and lu.single_error < 1e-6
+    lu = BandLU(weights=np.array([1e8, 1.0]))
+    lu.factor(A, single=True)
+    for _ in range(2):
+        # double precision: exact to rounding (1e-16 relative to 1e8)
+        assert np.abs(lu.solve(b) - [1.0, 1e8]).max() <= 1e-7
+    assert not lu.solving_in_single and lu.single_error > lu.single_tolerance
