@@ -8,16 +8,16 @@ position of its neighbours, which interleaves the multipliers with the coordinat
 ``dgbtrf`` (partial pivoting), about three times faster than SuperLU on the same matrix. Matrices
 whose band would be much larger than their nonzeros fall back to SuperLU in the same order.
 
-Single-precision solves (``factor(J, single=True)``): the factors, computed in double precision, are
-also kept rounded to float32 and the solves run on those (``sgbtrs``), which reads half the memory -
-at the pendulum's size the band is 4 MB, and a solve is bound by reading it. This is for the solves of
-a simplified Newton iteration, whose residual stays in double precision: a rounded factor is one more
-small error of the iteration matrix, which changes the contraction, not the converged solution. The
-first solve after each factorization is done both ways; if the float32 result differs from the float64
-one by more than ``single_tolerance`` (relative, in the max norm weighted by ``weights``), the solves
-of that factorization stay in double precision. The default 0.05 adds at most about that much to the
-iteration's contraction per step, against the 0.5 at which the integrator refreshes its matrix; at the
-pendulum's matrix the float32 error is 0.8 to 1.7 %.
+Single precision (``factor(J, single=True)``): the band is factored in float32 (``sgbtrf``) and solved
+in float32 (``sgbtrs``), which reads half the memory - at the pendulum's size the band is 4 MB, and a
+solve is bound by reading it - and factors in 0.8 of the time. This is for the solves of a simplified
+Newton iteration, whose residual stays in double precision: the rounding is one more small error of
+the iteration matrix, which changes the contraction, not the converged solution. The first solve after
+each factorization checks it with one step of iterative refinement (residual in float64): if the
+correction exceeds ``single_tolerance`` of the solution (max norm weighted by ``weights``), J is
+factored again in double precision for the rest of its solves. The default 0.05 adds at most about
+that much to the iteration's contraction, against the 0.5 at which the integrator refreshes its
+matrix; at the pendulum's matrix the correction is 1 to 2 %.
 """
 
 from __future__ import annotations
@@ -44,16 +44,19 @@ def _lapack_function(name: str, *argtypes):
 
 
 _INT = ctypes.POINTER(ctypes.c_int)
-_dgbtrf = _lapack_function("dgbtrf", _INT, _INT, _INT, _INT, ctypes.c_void_p, _INT, ctypes.c_void_p, _INT)
+_GBTRF_ARGS = (_INT, _INT, _INT, _INT, ctypes.c_void_p, _INT, ctypes.c_void_p, _INT)
+_gbtrf = {np.dtype(np.float64): _lapack_function("dgbtrf", *_GBTRF_ARGS),
+          np.dtype(np.float32): _lapack_function("sgbtrf", *_GBTRF_ARGS)}
 
 
 def _band_factor(ab: np.ndarray, kl: int, ku: int) -> tuple[np.ndarray, int]:
-    """LAPACK dgbtrf in place on the Fortran-ordered band array ``ab``; (LAPACK's 1-based pivots, info)."""
+    """LAPACK dgbtrf (sgbtrf for float32) in place on the Fortran-ordered band array ``ab``; (LAPACK's
+    1-based pivots, info)."""
     ldab, n = ab.shape
     piv = np.zeros(n, dtype=np.int32)
     c = ctypes.c_int
     info = c(0)
-    _dgbtrf(ctypes.byref(c(n)), ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)), ab.ctypes.data,
+    _gbtrf[ab.dtype](ctypes.byref(c(n)), ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)), ab.ctypes.data,
             ctypes.byref(c(ldab)), piv.ctypes.data, ctypes.byref(info))
     return piv, info.value
 
@@ -181,9 +184,11 @@ class BandLU:
         self._seen = None          # the index array of the last matrix (assemblers reuse theirs)
         self.weights = weights
         self.single_tolerance = single_tolerance
-        self._ab32 = None
-        self.solving_in_single = False    # the solves of the current factorization use the float32 factors
-        self.single_error = np.nan        # the first solve's relative float32 error (NaN: not compared)
+        self._flat32 = None
+        self._J = None
+        self._check = False               # the next solve checks the float32 factors
+        self.solving_in_single = False    # the solves of the current factorization use float32 factors
+        self.single_error = np.nan        # their refinement check's relative correction (NaN: none)
 
     def _prepare(self, J: sp.csc_matrix) -> None:
         n = J.shape[0]
@@ -204,6 +209,7 @@ class BandLU:
             self._p_indices, self._p_indptr = tagged.indices, tagged.indptr
         self.perm, self.kl, self.ku, self._ldab, self._n = perm, kl, ku, ldab, n
         self._flat = np.zeros(ldab * n) if self.banded else None
+        self._flat32 = None
         self._indptr, self._indices = J.indptr.copy(), J.indices.copy()
 
     def _same_pattern(self, J: sp.csc_matrix) -> bool:
@@ -215,53 +221,68 @@ class BandLU:
                 and np.array_equal(J.indptr, self._indptr) and np.array_equal(J.indices, self._indices))
 
     def factor(self, J: sp.spmatrix, single: bool = False) -> None:
-        """Factor J (see the class docstring); ``single``: solve with float32 factors where they agree
-        with the float64 ones (module docstring)."""
+        """Factor J (see the class docstring); ``single``: in float32 where its check passes (module
+        docstring)."""
         J = sp.csc_matrix(J)
         if J.indices is not self._seen:
             J.sort_indices()
         if not self._same_pattern(J):
             self._prepare(J)
         self._seen = J.indices
-        if self.banded:
-            _to_band(self._flat, self._dest, np.ascontiguousarray(J.data, dtype=np.float64))
-            ab = self._flat.reshape(self._n, self._ldab).T    # (ldab, n), Fortran-contiguous, factored in place
-            piv, info = _band_factor(ab, self.kl, self.ku)
-            if info > 0:
-                raise RuntimeError(f"Factor is exactly singular (pivot {info})")
-            self._lu = (ab, piv)
-            self._ab32 = np.asfortranarray(ab, dtype=np.float32) if single else None
-        else:
+        self._J = J
+        self.solving_in_single, self.single_error = False, np.nan
+        if not self.banded:
             Jp = sp.csc_matrix((J.data[self._gather], self._p_indices, self._p_indptr), shape=J.shape)
             self._lu = spla.splu(Jp, permc_spec="NATURAL", diag_pivot_thresh=0.1)
-            self._ab32 = None
-        self.solving_in_single = False
-        self.single_error = np.nan
+            return
+        if single:
+            if self._flat32 is None:
+                self._flat32 = np.zeros(self._ldab * self._n, dtype=np.float32)
+            if self._band_factor_from(self._flat32, J, raise_singular=False):
+                self.solving_in_single = self._check = True
+                return
+        self._band_factor_from(self._flat, J)
 
-    def solve(self, b: np.ndarray) -> np.ndarray:
+    def _band_factor_from(self, flat: np.ndarray, J: sp.csc_matrix, raise_singular: bool = True) -> bool:
+        """J's values into the band array ``flat`` (its dtype: float64 or float32), factored in place."""
+        _to_band(flat, self._dest, np.ascontiguousarray(J.data, dtype=np.float64))
+        ab = flat.reshape(self._n, self._ldab).T    # (ldab, n), Fortran-contiguous, factored in place
+        piv, info = _band_factor(ab, self.kl, self.ku)
+        if info > 0:
+            if raise_singular:
+                raise RuntimeError(f"Factor is exactly singular (pivot {info})")
+            return False
+        self._lu = (ab, piv)
+        return True
+
+    def _band_solve_perm(self, b: np.ndarray) -> np.ndarray:
+        ab, piv = self._lu
+        y = b[self.perm].astype(ab.dtype)
+        _band_solve(ab, self.kl, self.ku, piv, y)
         x = np.empty_like(b)
-        if self.banded:
-            lu, piv = self._lu
-            y = b[self.perm]
-            if self.solving_in_single:
-                y32 = y.astype(np.float32)
-                _band_solve(self._ab32, self.kl, self.ku, piv, y32)
-                y = y32
-            else:
-                _band_solve(lu, self.kl, self.ku, piv, y)
-                if self._ab32 is not None and np.isnan(self.single_error):
-                    self._compare_single(y, b)
-            x[self.perm] = y
-        else:
-            x[self.perm] = self._lu.solve(b[self.perm])
+        x[self.perm] = y
         return x
 
-    def _compare_single(self, y: np.ndarray, b: np.ndarray) -> None:
-        """Decide on the float32 factors from the first solve: y is its float64 result (permuted)."""
-        y32 = b[self.perm].astype(np.float32)
-        _band_solve(self._ab32, self.kl, self.ku, self._lu[1], y32)
-        w = np.ones_like(y) if self.weights is None else self.weights[self.perm]
-        scale = np.abs(w * y).max()
-        err = np.abs(w * (y32 - y)).max()
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        if not self.banded:
+            x = np.empty_like(b)
+            x[self.perm] = self._lu.solve(b[self.perm])
+            return x
+        x = self._band_solve_perm(b)
+        if self._check:
+            x = self._check_single(x, b)
+        return x
+
+    def _check_single(self, x: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """One refinement step on the first float32 solve: keep float32 if its correction is within
+        ``single_tolerance`` (weighted max norm), else factor J again in double precision."""
+        self._check = False
+        dx = self._band_solve_perm(b - self._J @ x)
+        w = 1.0 if self.weights is None else self.weights
+        scale, err = np.abs(w * x).max(), np.abs(w * dx).max()
         self.single_error = float(err / scale) if scale > 0 else (0.0 if err == 0 else np.inf)
-        self.solving_in_single = self.single_error <= self.single_tolerance   # (False for NaN)
+        if self.single_error <= self.single_tolerance:          # (False for NaN)
+            return x + dx
+        self.solving_in_single = False
+        self._band_factor_from(self._flat, self._J)
+        return self._band_solve_perm(b)

@@ -73,28 +73,30 @@ def test_singular_matrix_is_an_error():
         BandLU().factor(A)
 
 
-def test_single_precision_solves_where_they_agree_with_double():
+def test_single_precision_where_its_refinement_check_passes():
     rng = np.random.default_rng(3)
     K = chain_kkt(40, rng)
+    Kd = K.toarray()
     lu = BandLU()
     lu.factor(K, single=True)
     b = rng.standard_normal(K.shape[0])
-    x_ref = np.linalg.solve(K.toarray(), b)
-    scale = np.abs(x_ref).max()
-    # the first solve is the double one (and compares): backward stable, as above
-    assert np.abs(lu.solve(b) - x_ref).max() <= 1e-10 * scale
-    assert lu.solving_in_single and 0 < lu.single_error <= lu.single_tolerance
+    x_ref = np.linalg.solve(Kd, b)
+    # float32 (eps 6e-8) LU is backward stable: forward error within a few eps times the condition
+    bound = 10 * 6e-8 * np.linalg.cond(Kd)
+    # the first solve is checked by one refinement step and comes out refined: about bound squared
+    assert np.abs(lu.solve(b) - x_ref).max() <= bound**2 * np.abs(x_ref).max()
+    assert lu.solving_in_single and 0 < lu.single_error <= min(bound, lu.single_tolerance)
     b2 = rng.standard_normal(K.shape[0])
-    x2_ref = np.linalg.solve(K.toarray(), b2)
+    x2_ref = np.linalg.solve(Kd, b2)
     err = np.abs(lu.solve(b2) - x2_ref).max() / np.abs(x2_ref).max()
-    # float32 factors: the rounding (6e-8 relative) amplified at most by the condition number
-    assert 1e-12 < err <= 6e-8 * np.linalg.cond(K.toarray())
+    assert 1e-12 < err <= bound          # single precision, really
 
 
 def test_single_precision_is_judged_in_the_callers_weighted_norm():
     # x = (1, 1e8): in float32 the small component is lost (b1 = 1e8 + 1 rounds to 1e8). Unweighted
-    # that is a 1e-8 relative error, and single precision is used; weighted by (1e8, 1) - the
-    # small component matters as much as the large one - it is refused, and the solves stay exact.
+    # that is a 1e-8 relative error, and single precision is kept; weighted by (1e8, 1) - the
+    # small component matters as much as the large one - the matrix is factored again in double
+    # precision, and the solves are exact.
     A = sp.csc_matrix(np.array([[1.0, 1.0], [0.0, 1e-8]]))
     b = np.array([1e8 + 1, 1.0])
     lu = BandLU()
