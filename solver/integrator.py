@@ -27,8 +27,8 @@ its vectors turn (``corotation(q_ref, q)``, an orthogonal P with J(q) ~ P J(q_re
 factorization follow a spring that twists by several radians: without it the pendulum needs a new
 matrix nearly every step once it spins, with it one every few dozen (while the bob does not also
 wobble). Anderson acceleration of the simplified Newton iteration (a small least-squares problem per
-iteration) keeps the iteration converging with an older matrix. The solves use the factors rounded to
-single precision where that agrees with double precision (``single_precision_solves``, see
+iteration) keeps the iteration converging with an older matrix. The matrix is factored and solved in
+single precision where a refinement check passes (``single_precision_solves``, see
 :mod:`solver.linalg`): half the memory read per solve, the same converged steps.
 """
 

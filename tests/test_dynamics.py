@@ -107,3 +107,25 @@ def test_small_swing_has_the_linearized_frequencies(paper_card):
     lo, hi = bounce_twist_pair(Linearization(model, eq).modes(6))
     w_fe = 2 * np.pi * np.array([lo.frequency_hz, hi.frequency_hz])
     assert np.all(np.abs(w_fit / w_fe - 1) < 0.01), (w_fit, w_fe)
+
+
+def test_single_precision_solves_land_on_the_same_steps(model):
+    # 400 steps of the paper's release, the Newton solves in float32 (the default) and in float64.
+    # Each step stops within about qtol (1e-8 m) of the exact step, whatever the linear solver, so
+    # for this stable scheme n steps may differ by at most about n qtol.
+    from solver.simulation import Run
+
+    poses, iterations = {}, {}
+    for single in (True, False):
+        run = Run(model, RunSettings(t_end=0.2, dt=5e-4))
+        gi = run.integrator
+        gi.single_precision_solves = single
+        s = run.state0
+        for s in gi.integrate(s, 0.2):
+            pass
+        assert gi._band.solving_in_single == single
+        poses[single], iterations[single] = s.q[model.bob.my_qDOF], gi.stats.iterations
+    n = 400
+    assert np.abs(poses[True][:3] - poses[False][:3]).max() < n * gi.qtol
+    assert np.abs(poses[True][3:] - poses[False][3:]).max() < n * gi.qtol / model.length_scale
+    assert iterations[True] <= 1.1 * iterations[False]        # the rounding barely slows the iteration
