@@ -187,10 +187,15 @@ class GeneralizedAlpha:
     in Hairer & Wanner, Solving ODEs II, IV.8) - or every force row (moment rows divided by
     ``length_scale``) is below ``rtol * force_scale``. The increment test is
     the one that matters for a slender beam: a nanometre of axial strain already costs EA/l * 1e-9 N.
+
+    The kept matrix is refreshed mid-step when an increment exceeds ``contraction`` times the one
+    before. With Anderson acceleration an iteration that contracts slowly still ends within a few
+    iterations, which cost far less than a factorization: for the paper's run 0.8 instead of 0.5 halves
+    the factorizations (11863 to 5602) for 3.60 instead of 3.31 iterations per step.
     """
 
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
-                 rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.5,
+                 rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.8,
                  anderson: int = 4, qtol: float = 1e-8, predictor: str = "quadratic",
                  max_halvings: int = 3, factorization_cost: float = 10.0, single_precision_solves: bool = True):
         if not (np.isfinite(dt) and dt > 0):

@@ -16,7 +16,7 @@ the iteration matrix, which changes the contraction, not the converged solution.
 each factorization checks it with one step of iterative refinement (residual in float64): if the
 correction exceeds ``single_tolerance`` of the solution (max norm weighted by ``weights``), J is
 factored again in double precision for the rest of its solves. The default 0.05 adds at most about
-that much to the iteration's contraction, against the 0.5 at which the integrator refreshes its
+that much to the iteration's contraction, against the 0.8 at which the integrator refreshes its
 matrix; at the pendulum's matrix the correction is 1 to 2 %.
 """
 
