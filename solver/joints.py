@@ -14,7 +14,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .rigid_body import RigidBodyCardan, cardan_derivatives, cardan_matrix
+from .rigid_body import RigidBodyCardan, body_point, cardan_derivatives, cardan_matrix
 from .system import Part
 
 
@@ -49,6 +49,9 @@ class BodyFrame:
         self.n = 6
 
     def evaluate(self, q, second: bool = False):
+        if not second:
+            r, r_q, A, A_q = body_point(np.ascontiguousarray(q, dtype=np.float64), self.p)
+            return r, r_q, None, A, A_q, None
         A, A_t, A_tt = cardan_derivatives(q[3:6])
         r = q[0:3] + A @ self.p
         r_q = np.zeros((3, 6))
@@ -56,8 +59,6 @@ class BodyFrame:
         r_q[:, 3:6] = A_t.transpose(0, 2, 1) @ self.p
         A_q = np.zeros((3, 3, 6))
         A_q[:, :, 3:] = A_t
-        if not second:
-            return r, r_q, None, A, A_q, None
         r_qq = np.zeros((3, 6, 6))
         r_qq[:, 3:, 3:] = np.tensordot(A_tt, self.p, axes=([1], [0]))
         A_qq = np.zeros((3, 3, 6, 6))
@@ -85,13 +86,8 @@ class FixedFrame:
         return np.eye(3)
 
 
-def _skew_rows(X):
-    """[X32 - X23, X13 - X31, X21 - X12] (0-based [2,1]-[1,2], ...)."""
-    return np.array([X[2, 1] - X[1, 2], X[0, 2] - X[2, 0], X[1, 0] - X[0, 1]])
-
-
 def _skew_adjoint(la):
-    """Lambda with sum_ab Lambda_ab X_ab = la . _skew_rows(X)."""
+    """Lambda with sum_ab Lambda_ab X_ab = la . skew_rows(X), skew_rows(X) = [X32 - X23, X13 - X31, X21 - X12]."""
     L = np.zeros((3, 3))
     L[2, 1], L[1, 2] = la[0], -la[0]
     L[0, 2], L[2, 0] = la[1], -la[1]
@@ -99,9 +95,27 @@ def _skew_adjoint(la):
     return L
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
+def _connection(r1, r1q, A1, A1q, r2, r2q, A2, A2q, W):
+    """g = (r1 - r2, skew_rows(W A2^T A1)) and dg/dq (6, n1 + n2), frame 1's coordinates first, with
+    skew_rows(X) = [X32 - X23, X13 - X31, X21 - X12] (1-based)."""
+    n1, n2 = r1q.shape[1], r2q.shape[1]
+    WA2T = W @ A2.T
+    X = WA2T @ A1
+    g = np.empty(6)
+    for i in range(3):
+        g[i] = r1[i] - r2[i]
+    g[3], g[4], g[5] = X[2, 1] - X[1, 2], X[0, 2] - X[2, 0], X[1, 0] - X[0, 1]
+    G = np.zeros((6, n1 + n2))
+    G[:3, :n1] = r1q
+    G[:3, n1:] = -r2q
+    G[3:] = _rotation_rows(WA2T, A1q, W, A2q, A1)
+    return g, G
+
+
+@nb.njit(cache=True, nogil=True)
 def _rotation_rows(WA2T, A1q, W, A2q, A1):
-    """d/dq of _skew_rows(X), X = W A2^T A1: (3, n1 + n2), first for frame 1's coordinates, then frame 2's."""
+    """d/dq of skew_rows(X), X = W A2^T A1: (3, n1 + n2), first for frame 1's coordinates, then frame 2's."""
     n1, n2 = A1q.shape[2], A2q.shape[2]
     G = np.zeros((3, n1 + n2))
     X = np.zeros((3, 3))
@@ -167,14 +181,9 @@ class RigidConnection(Part):
         if cache is not None and np.array_equal(cache[0], q):
             return cache[1]
         (r1, r1q, _, A1, A1q, _), (r2, r2q, _, A2, A2q, _) = self._eval(q)
-        WA2T = np.ascontiguousarray(self.W @ A2.T)
-        g = np.concatenate((r1 - r2, _skew_rows(WA2T @ A1)))
-        G = np.zeros((6, len(q)))
-        n1 = self._n1
-        G[:3, :n1] = r1q
-        G[:3, n1:] = -r2q
         c = np.ascontiguousarray
-        G[3:] = _rotation_rows(WA2T, c(A1q, dtype=float), self.W, c(A2q, dtype=float), c(A1))
+        g, G = _connection(c(r1, dtype=float), c(r1q, dtype=float), c(A1, dtype=float), c(A1q, dtype=float),
+                           c(r2, dtype=float), c(r2q, dtype=float), c(A2, dtype=float), c(A2q, dtype=float), self.W)
         self._cache_gG = (q.copy(), (g, G))
         return g, G
 

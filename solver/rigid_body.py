@@ -53,6 +53,27 @@ def _cardan(alpha, beta, gamma):
     return A, A_t, A_tt
 
 
+@nb.njit(cache=True, nogil=True)
+def body_point(q, p):
+    """r = r_S + A p and A = A_IK of the body point at body-frame offset p, with r_q (3, 6) and
+    A_q (3, 3, 6): the first derivatives only (what constraints and their Jacobians need)."""
+    Z = _elementary(2, q[3])
+    X = _elementary(0, q[4])
+    Y = _elementary(1, q[5])
+    A = Z[0] @ X[0] @ Y[0]
+    A_q = np.zeros((3, 3, 6))
+    A_q[:, :, 3] = Z[1] @ X[0] @ Y[0]
+    A_q[:, :, 4] = Z[0] @ X[1] @ Y[0]
+    A_q[:, :, 5] = Z[0] @ X[0] @ Y[1]
+    r = q[0:3] + A @ p
+    r_q = np.zeros((3, 6))
+    for i in range(3):
+        r_q[i, i] = 1.0
+        for m in range(3, 6):
+            r_q[i, m] = A_q[i, 0, m] * p[0] + A_q[i, 1, m] * p[1] + A_q[i, 2, m] * p[2]
+    return r, r_q, A, A_q
+
+
 def cardan_matrix(theta: np.ndarray) -> np.ndarray:
     """A_IK(alpha, beta, gamma) = R_z(alpha) R_x(beta) R_y(gamma)."""
     return _cardan(float(theta[0]), float(theta[1]), float(theta[2]))[0]
