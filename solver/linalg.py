@@ -9,8 +9,8 @@ position of its neighbours, which interleaves the multipliers with the coordinat
 whose band would be much larger than their nonzeros fall back to SuperLU in the same order.
 
 Single precision (``factor(J, single=True)``): the band is factored in float32 (``sgbtrf``) and solved
-in float32 (``sgbtrs``), which reads half the memory - at the pendulum's size the band is 4 MB, and a
-solve is bound by reading it - and factors in 0.8 of the time. This is for the solves of a simplified
+in float32 (``sgbtrs``), which reads half the memory - at the pendulum's size the float64 band is 4 MB,
+and a solve is bound by reading it - and factors in 0.8 of the time. This is for the solves of a simplified
 Newton iteration, whose residual stays in double precision: the rounding is one more small error of
 the iteration matrix, which changes the contraction, not the converged solution. The first solve after
 each factorization checks it with one step of iterative refinement (residual in float64): if the
@@ -56,8 +56,8 @@ def _band_factor(ab: np.ndarray, kl: int, ku: int) -> tuple[np.ndarray, int]:
     piv = np.zeros(n, dtype=np.int32)
     c = ctypes.c_int
     info = c(0)
-    _gbtrf[ab.dtype](ctypes.byref(c(n)), ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)), ab.ctypes.data,
-            ctypes.byref(c(ldab)), piv.ctypes.data, ctypes.byref(info))
+    _gbtrf[ab.dtype](ctypes.byref(c(n)), ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)),
+                     ab.ctypes.data, ctypes.byref(c(ldab)), piv.ctypes.data, ctypes.byref(info))
     return piv, info.value
 
 
@@ -74,8 +74,9 @@ def _band_solve(ab: np.ndarray, kl: int, ku: int, piv: np.ndarray, b: np.ndarray
     ldab, n = ab.shape
     c = ctypes.c_int
     info = c(0)
-    _gbtrs[ab.dtype](b"N", ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)), ctypes.byref(c(1)), ab.ctypes.data,
-            ctypes.byref(c(ldab)), piv.ctypes.data, b.ctypes.data, ctypes.byref(c(n)), ctypes.byref(info))
+    _gbtrs[ab.dtype](b"N", ctypes.byref(c(n)), ctypes.byref(c(kl)), ctypes.byref(c(ku)), ctypes.byref(c(1)),
+                     ab.ctypes.data, ctypes.byref(c(ldab)), piv.ctypes.data, b.ctypes.data, ctypes.byref(c(n)),
+                     ctypes.byref(info))
 
 
 @nb.njit(cache=True, nogil=True)
@@ -230,7 +231,7 @@ class BandLU:
             self._prepare(J)
         self._seen = J.indices
         self._J = J
-        self.solving_in_single, self.single_error = False, np.nan
+        self.solving_in_single, self.single_error, self._check = False, np.nan, False
         if not self.banded:
             Jp = sp.csc_matrix((J.data[self._gather], self._p_indices, self._p_indptr), shape=J.shape)
             self._lu = spla.splu(Jp, permc_spec="NATURAL", diag_pivot_thresh=0.1)

@@ -90,6 +90,11 @@ def test_single_precision_where_its_refinement_check_passes():
     x2_ref = np.linalg.solve(Kd, b2)
     err = np.abs(lu.solve(b2) - x2_ref).max() / np.abs(x2_ref).max()
     assert 1e-12 < err <= bound          # single precision, really
+    # a double factorization right after a single one that was never solved: no check, exact solves
+    lu.factor(K, single=True)
+    lu.factor(K)
+    assert np.abs(lu.solve(b) - x_ref).max() <= 1e-10 * np.abs(x_ref).max()
+    assert not lu.solving_in_single and np.isnan(lu.single_error)
 
 
 def test_single_precision_is_judged_in_the_callers_weighted_norm():
