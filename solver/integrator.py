@@ -192,6 +192,8 @@ class GeneralizedAlpha:
     before. With Anderson acceleration an iteration that contracts slowly still ends within a few
     iterations, which cost far less than a factorization: for the paper's run 0.8 instead of 0.5 halves
     the factorizations (11863 to 5602) for 3.60 instead of 3.31 iterations per step.
+    ``single_precision_solves``: factor and solve the iteration matrix in float32 where the check of
+    :class:`solver.linalg.BandLU` passes (a retried step always uses float64).
     """
 
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
