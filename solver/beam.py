@@ -221,6 +221,20 @@ class DirectorBeam(Part):
         self._cache_g = (q.copy(), g)
         return f
 
+    def residual(self, t, q, u, a, la, load: float = 1.0):
+        """M a - f_int - load f_grav - W la and g in two compiled passes (the Part default, without its
+        caches and copies)."""
+        q = np.ascontiguousarray(q)
+        f_int, E = kern.internal_forces(q, self.eldof, *self._energy_rule, self.nq)
+        self._cache_internal = (q.copy(), (f_int, E))
+        f_la, g = kern.ortho_forces(q, np.ascontiguousarray(la), self.eldof, self._N, self._w, self.nq, self.nla)
+        R = self._M_csr @ a
+        R -= f_int
+        R -= f_la
+        if load != 0.0:
+            R -= load * self._f_grav
+        return R, g
+
     def W_la_q(self, t, q, la):
         Ke = kern.ortho_forces_jacobian(np.ascontiguousarray(la), self.eldof, self._N, self._w)
         return self._pat_qq[0], self._pat_qq[1], Ke.ravel()

@@ -199,6 +199,10 @@ class RigidConnection(Part):
     def W_la(self, t, q, la):
         return self._g_q_dense(q).T @ la
 
+    def residual(self, t, q, u, a, la, load: float = 1.0):
+        g, G = self._g_and_jacobian(q)
+        return -(G.T @ la), g
+
     def W_la_q(self, t, q, la):
         (r1, r1q, r1qq, A1, A1q, A1qq), (r2, r2q, r2qq, A2, A2q, A2qq) = self._eval(q, second=True)
         n1, n = self._n1, len(q)

@@ -9,6 +9,8 @@ Every part exposes the same few functions of (t, q, u), each on its own slice ``
 - ``g(t, q)``: bilateral constraints (``nla`` of them); ``g_q``: their Jacobian (nla x len(qDOF));
   ``W_la(t, q, la)`` = g_q^T la and ``W_la_q(t, q, la)`` = d(g_q^T la)/dq
 - ``energies(t, q, u)``: a dict of named energies [J]
+- ``residual(t, q, u, a, la, load)``: this part's share of ``(M a - h - load f_load - W la, g)``; the
+  default composes it from the functions above, and a part may override it with one pass
 
 Parts that own coordinates have ``nq > 0`` and initial values ``q0``, ``u0``; interactions (joints,
 loads) have ``nq = 0`` and set ``qDOF`` from the parts they connect in ``assembler_callback``.
@@ -92,6 +94,23 @@ class Part:
 
     def energies(self, t, q, u) -> dict[str, float]:
         return {}
+
+    def residual(self, t, q, u, a, la, load: float = 1.0):
+        """(M a - h - load f_load - W la on qDOF, or None; g, or None without multipliers)."""
+        R = None
+        Ma = self.Mu(t, q, a)
+        if Ma is not None:
+            R = Ma.copy()
+        hp = self.h(t, q, u)
+        if hp is not None:
+            R = -hp if R is None else R - hp
+        fp = self.f_load(t, q) if load != 0.0 else None
+        if fp is not None:
+            R = -load * fp if R is None else R - load * fp
+        if not self.nla:
+            return R, None
+        Wla = self.W_la(t, q, la)
+        return (-Wla if R is None else R - Wla), self.g(t, q)
 
     def corotation(self, q_ref, q):
         """How this part's vectors turn between two configurations, for reusing an iteration matrix.
@@ -262,20 +281,11 @@ class System:
             idx = p.qDOF
             if not len(idx) and not p.nla:
                 continue
-            qp = q[idx]
-            Ma = p.Mu(t, qp, a[idx])
-            if Ma is not None:
-                R[idx] += Ma
-            hp = p.h(t, qp, u[idx])
-            if hp is not None:
-                R[idx] -= hp
-            if self.load != 0.0:
-                fp = p.f_load(t, qp)
-                if fp is not None:
-                    R[idx] -= self.load * fp
-            if p.nla:
-                R[idx] -= p.W_la(t, qp, la[p.laDOF])
-                g[p.laDOF] = p.g(t, qp)
+            Rp, gp = p.residual(t, q[idx], u[idx], a[idx], la[p.laDOF], self.load)
+            if Rp is not None:
+                R[idx] += Rp
+            if gp is not None:
+                g[p.laDOF] = gp
         return R, g
 
     def iteration_matrix(self, t, q, u, a, la, cM: float, cK: float, cD: float) -> sp.csc_matrix:

@@ -141,3 +141,18 @@ def test_cardan_angular_velocity_matches_the_rotation_matrix():
     omega = np.array([W[2, 1], W[0, 2], W[1, 0]])
     q, u = np.r_[0, 0, 0, th], np.r_[0, 0, 0, thd]
     assert np.abs(bob.angular_velocity(q, u) - omega).max() < 1e-8
+
+
+def test_one_pass_residual_is_the_composed_one(small_model):
+    # the parts' one-pass residuals (beam, joints) against M a - h - load f_load - W la and g built
+    # from the separate interface functions; the same sums in another order, so to rounding
+    m = small_model
+    sys_, q, u, la = m["sys"], m["q"], m["u"], m["la"]
+    a = RNG.standard_normal(sys_.nq)
+    for load in (1.0, 0.3):
+        sys_.load = load
+        R, g = sys_.residual(0.0, q, u, a, la)
+        R_ref = sys_.Mu(0.0, q, a) - sys_.h(0.0, q, u) - sys_.W_la(0.0, q, la)
+        assert np.abs(R - R_ref).max() <= 1e-12 * np.abs(R_ref).max()
+        assert np.abs(g - sys_.g(0.0, q)).max() <= 1e-12
+    sys_.load = 1.0
