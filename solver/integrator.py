@@ -192,13 +192,16 @@ class GeneralizedAlpha:
     before. With Anderson acceleration an iteration that contracts slowly still ends within a few
     iterations, which cost far less than a factorization: for the paper's run 0.8 instead of 0.5 halves
     the factorizations (11863 to 5602) for 3.60 instead of 3.31 iterations per step.
+    ``qtol`` = 100 nm: on the paper's run, 1e-7 instead of 1e-8 moves the bob by at most 0.023 mm and
+    0.066 deg over the 20 s, 5 % and 2 % of what halving dt changes (0.46 mm, 2.7 deg), for 3.27
+    instead of 3.60 iterations and 4642 instead of 5595 factorizations.
     ``single_precision_solves``: factor and solve the iteration matrix in float32 where the check of
     :class:`solver.linalg.BandLU` passes (a retried step always uses float64).
     """
 
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
                  rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.8,
-                 anderson: int = 4, qtol: float = 1e-8, predictor: str = "quadratic",
+                 anderson: int = 4, qtol: float = 1e-7, predictor: str = "quadratic",
                  max_halvings: int = 3, factorization_cost: float = 10.0, single_precision_solves: bool = True):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is out of range: must be > 0")

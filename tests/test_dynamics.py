@@ -111,7 +111,7 @@ def test_small_swing_has_the_linearized_frequencies(paper_card):
 
 def test_single_precision_solves_land_on_the_same_steps(model):
     # 400 steps of the paper's release, the Newton solves in float32 (the default) and in float64.
-    # Each step stops within about qtol (1e-8 m) of the exact step, whatever the linear solver, so
+    # Each step stops within about qtol (1e-7 m) of the exact step, whatever the linear solver, so
     # for this stable scheme n steps may differ by at most about n qtol.
     from solver.simulation import Run
 
