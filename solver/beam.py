@@ -222,8 +222,8 @@ class DirectorBeam(Part):
         return f
 
     def residual(self, t, q, u, a, la, load: float = 1.0):
-        """M a - f_int - load f_grav - W la and g in two compiled passes (the Part default, without its
-        caches and copies)."""
+        """M a - f_int - load f_grav - W la and g in two compiled passes (the Part default calls five
+        functions, two of them with cache look-ups); f_int is kept for the energy read-out."""
         q = np.ascontiguousarray(q)
         f_int, E = kern.internal_forces(q, self.eldof, *self._energy_rule, self.nq)
         self._cache_internal = (q.copy(), (f_int, E))

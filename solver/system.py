@@ -97,10 +97,7 @@ class Part:
 
     def residual(self, t, q, u, a, la, load: float = 1.0):
         """(M a - h - load f_load - W la on qDOF, or None; g, or None without multipliers)."""
-        R = None
-        Ma = self.Mu(t, q, a)
-        if Ma is not None:
-            R = Ma.copy()
+        R = self.Mu(t, q, a)                  # (never changed in place below: it may be a cached array)
         hp = self.h(t, q, u)
         if hp is not None:
             R = -hp if R is None else R - hp
