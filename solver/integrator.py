@@ -190,8 +190,9 @@ class GeneralizedAlpha:
 
     The kept matrix is refreshed mid-step when an increment exceeds ``contraction`` times the one
     before. With Anderson acceleration an iteration that contracts slowly still ends within a few
-    iterations, which cost far less than a factorization: for the paper's run (at qtol 1e-8) 0.8 instead of 0.5 halves
-    the factorizations (11863 to 5602) for 3.60 instead of 3.31 iterations per step.
+    iterations, which cost far less than a factorization: for the paper's run (at qtol 1e-8) 0.8
+    instead of 0.5 halves the factorizations (11863 to 5602) for 3.60 instead of 3.31 iterations per
+    step.
     ``qtol`` = 100 nm: on the paper's run, 1e-7 instead of 1e-8 moves the bob by at most 0.023 mm and
     0.066 deg over the 20 s, 5 % and 2 % of what halving dt changes (0.46 mm, 2.7 deg), for 3.27
     instead of 3.60 iterations and 4642 instead of 5595 factorizations.
