@@ -49,16 +49,10 @@ class BodyFrame:
         self.n = 6
 
     def evaluate(self, q, second: bool = False):
+        r, r_q, A, A_q = body_point(np.ascontiguousarray(q, dtype=np.float64), self.p)
         if not second:
-            r, r_q, A, A_q = body_point(np.ascontiguousarray(q, dtype=np.float64), self.p)
             return r, r_q, None, A, A_q, None
-        A, A_t, A_tt = cardan_derivatives(q[3:6])
-        r = q[0:3] + A @ self.p
-        r_q = np.zeros((3, 6))
-        r_q[:, 0:3] = np.eye(3)
-        r_q[:, 3:6] = A_t.transpose(0, 2, 1) @ self.p
-        A_q = np.zeros((3, 3, 6))
-        A_q[:, :, 3:] = A_t
+        A_tt = cardan_derivatives(q[3:6])[2]
         r_qq = np.zeros((3, 6, 6))
         r_qq[:, 3:, 3:] = np.tensordot(A_tt, self.p, axes=([1], [0]))
         A_qq = np.zeros((3, 3, 6, 6))

@@ -57,9 +57,10 @@ class StaticSolver:
         self.coord_scale = np.where(system.length_coordinates, 1.0, length_scale)   # increments in m
 
     def residual(self, q, la):
-        s = self.sys
-        u = np.zeros(s.nq)
-        return s.h(0.0, q, u) + s.W_la(0.0, q, la), s.g(0.0, q)
+        """``(h + W la, g)`` at rest: minus the system's one-pass residual with no acceleration."""
+        zero = np.zeros(self.sys.nq)
+        R, g = self.sys.residual(0.0, q, zero, zero, la)
+        return -R, g
 
     def jacobian(self, q, la):
         """``[[-(dh/dq + d(W la)/dq), -W], [G, 0]]``: the system's one-pass Newton matrix with no mass
