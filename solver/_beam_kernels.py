@@ -373,3 +373,84 @@ def nearest_rotations(d, o):
         ok[a] = done
         R[a] = X
     return R, ok
+
+
+@nb.njit(cache=True, nogil=True)
+def residual_forces(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, nq, nla):
+    """One pass for the Newton residual: ``(f_int + W la, g, E)``.
+
+    f_int and E as :func:`internal_forces` (eq. (2)); at the first ``n_ortho`` points of the table
+    (the full Gauss rule, which also integrates eq. (4)) the constraint forces W la = g_q^T la and
+    the constraints g of :func:`ortho_forces` from the same interpolated directors. No allocation
+    inside the element loop.
+    """
+    ne, ng, nn = N.shape
+    f = np.zeros(nq)
+    gv = np.zeros(nla)
+    E = 0.0
+    rp = np.zeros(3)
+    d = np.zeros((3, 3))
+    dp = np.zeros((3, 3))
+    pg = np.zeros((7, 3))
+    L = np.zeros((3, 3))
+    fe = np.zeros(12 * nn)
+    for e in range(ne):
+        fe[:] = 0.0
+        dofs = eldof[e]
+        for g in range(ng):
+            wg = w[e, g]
+            if wg == 0.0:
+                continue
+            Ng, dNg = N[e, g], dN[e, g]
+            Jg = J[e, g]
+            _fill_point_fields(q, dofs, Ng, dNg, nn, rp, d, dp)
+            pg[:, :] = 0.0
+            for i in range(3):
+                if kG[e, g, i] != 0.0:
+                    Gi = (rp[0] * d[i, 0] + rp[1] * d[i, 1] + rp[2] * d[i, 2]) / Jg - Gam0[e, g, i]
+                    n = kG[e, g, i] * Gi
+                    E += 0.5 * wg * Jg * n * Gi
+                    for x in range(3):
+                        pg[0, x] += n * d[i, x]
+                        pg[1 + i, x] += n * rp[x]
+                if kK[e, g, i] != 0.0:
+                    j, kk = _CYC[i, 1], _CYC[i, 2]
+                    s = 0.0
+                    for x in range(3):
+                        s += d[kk, x] * dp[j, x] - d[j, x] * dp[kk, x]
+                    Ki = 0.5 * s / Jg - Kap0[e, g, i]
+                    m = kK[e, g, i] * Ki
+                    E += 0.5 * wg * Jg * m * Ki
+                    hm = 0.5 * m
+                    for x in range(3):
+                        pg[1 + kk, x] += hm * dp[j, x]
+                        pg[4 + j, x] += hm * d[kk, x]
+                        pg[1 + j, x] -= hm * dp[kk, x]
+                        pg[4 + kk, x] -= hm * d[j, x]
+            if g < n_ortho:
+                # eq. (4): g_(A,p) += w N_A (d_i.d_j - delta_ij); W la on d_i: -w N_b sum_j L_ij d_j
+                L[:, :] = 0.0
+                for a in range(nn):
+                    base = 6 * (e + a)
+                    for p in range(6):
+                        i, j = PAIRS[p, 0], PAIRS[p, 1]
+                        v = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2] - (1.0 if i == j else 0.0)
+                        gv[base + p] += wg * Ng[a] * v
+                        lv = Ng[a] * la[base + p]
+                        if i == j:
+                            L[i, i] += 2.0 * lv
+                        else:
+                            L[i, j] += lv
+                            L[j, i] += lv
+                for i in range(3):
+                    for x in range(3):
+                        pg[1 + i, x] -= L[i, 0] * d[0, x] + L[i, 1] * d[1, x] + L[i, 2] * d[2, x]
+            for a in range(nn):
+                o = 12 * a
+                for x in range(3):
+                    fe[o + x] -= wg * dNg[a] * pg[0, x]
+                    for i in range(3):
+                        fe[o + 3 + 3 * i + x] -= wg * (Ng[a] * pg[1 + i, x] + dNg[a] * pg[4 + i, x])
+        for mm in range(12 * nn):
+            f[dofs[mm]] += fe[mm]
+    return f, gv, E

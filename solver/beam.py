@@ -114,6 +114,7 @@ class DirectorBeam(Part):
         else:
             raise ValueError(f"axial_shear_rule = {axial_shear_rule!r}: must be 'reduced' or 'full'")
         self._energy_rule = self._combined_rule(rules)
+        self._n_ortho = mesh.quadrature.w.shape[1]     # the energy table starts with the full rule
         self.Gamma0, self.K0 = self.strains(self.q0)
         self._pat_qq = element_pattern(self.eldof)
         self._pat_g = element_pattern(self.ella, self.eldof)
@@ -222,15 +223,12 @@ class DirectorBeam(Part):
         return f
 
     def residual(self, t, q, u, a, la, load: float = 1.0):
-        """M a - f_int - load f_grav - W la and g in two compiled passes (the Part default calls five
-        functions, two of them with cache look-ups); f_int is kept for the energy read-out."""
-        q = np.ascontiguousarray(q)
-        f_int, E = kern.internal_forces(q, self.eldof, *self._energy_rule, self.nq)
-        self._cache_internal = (q.copy(), (f_int, E))
-        f_la, g = kern.ortho_forces(q, np.ascontiguousarray(la), self.eldof, self._N, self._w, self.nq, self.nla)
+        """M a - f_int - load f_grav - W la and g in one compiled pass
+        (:func:`solver._beam_kernels.residual_forces`; the Part default calls five functions)."""
+        f, g, _ = kern.residual_forces(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof,
+                                       *self._energy_rule, self._n_ortho, self.nq, self.nla)
         R = self._M_csr @ a
-        R -= f_int
-        R -= f_la
+        R -= f
         if load != 0.0:
             R -= load * self._f_grav
         return R, g
