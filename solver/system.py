@@ -147,6 +147,13 @@ class Corotation:
         return _rotate_triples(np.ascontiguousarray(x, dtype=np.float64), self.triples, self.R, transpose)
 
 
+def _as_slice(idx: np.ndarray):
+    """``slice(a, b)`` if ``idx`` is the range a..b-1 (indexing then gives a view), else ``idx``."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
 class System:
     """Assembles parts into one constrained mechanical system (sparse).
 
@@ -181,6 +188,9 @@ class System:
         self.load = 1.0
         self._asm = defaultdict(lambda: None)
         self._kkt_rows: dict = {}
+        # per part its coordinates and multipliers as slices where contiguous (views, no gathers)
+        self._index = [(p, _as_slice(p.qDOF), _as_slice(p.laDOF)) for p in self.parts
+                       if len(p.qDOF) or p.nla]
 
     # -- helpers -------------------------------------------------------------------------------
     def _matrix(self, kind: str, shape, blocks, fmt: str = "csr") -> sp.csr_matrix:
@@ -274,15 +284,12 @@ class System:
         evaluate every Newton iteration)."""
         R = np.zeros(self.nq)
         g = np.zeros(self.nla)
-        for p in self.parts:
-            idx = p.qDOF
-            if not len(idx) and not p.nla:
-                continue
-            Rp, gp = p.residual(t, q[idx], u[idx], a[idx], la[p.laDOF], self.load)
+        for p, idx, lidx in self._index:
+            Rp, gp = p.residual(t, q[idx], u[idx], a[idx], la[lidx], self.load)
             if Rp is not None:
                 R[idx] += Rp
             if gp is not None:
-                g[p.laDOF] = gp
+                g[lidx] = gp
         return R, g
 
     def iteration_matrix(self, t, q, u, a, la, cM: float, cK: float, cD: float) -> sp.csc_matrix:
