@@ -134,6 +134,17 @@ def _anderson(x, f, w, f_prev, gx_prev, dF, dG, stored, slot):
     return x_new, gx, step
 
 
+@nb.njit(cache=True, nogil=True)
+def _max_weighted_difference(x, y, w):
+    """max_i |w_i (x_i - y_i)| (NaN propagates)."""
+    m = 0.0
+    for i in range(x.shape[0]):
+        v = abs(w[i] * (x[i] - y[i]))
+        if not v <= m:
+            m = v
+    return m
+
+
 class StepError(RuntimeError):
     """A time step failed: the message names t, the residual and the step size."""
 
@@ -172,7 +183,8 @@ class Stats:
     iterations: int = 0
     factorizations: int = 0
     jacobians: int = 0
-    substeps: int = 0      # half (quarter, ...) steps taken where a full step failed
+    substeps: int = 0      # half (quarter, ...) steps taken where a full step failed or was rejected
+    rejected: int = 0      # converged steps rejected by the local error estimate (then split)
 
 
 class GeneralizedAlpha:
@@ -203,7 +215,8 @@ class GeneralizedAlpha:
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
                  rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.8,
                  anderson: int = 4, qtol: float = 1e-7, predictor: str = "quadratic",
-                 max_halvings: int = 3, factorization_cost: float = 10.0, single_precision_solves: bool = True):
+                 max_halvings: int = 5, factorization_cost: float = 10.0, single_precision_solves: bool = True,
+                 error_tolerance: float | None = None):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is out of range: must be > 0")
         self.dae = dae
@@ -226,6 +239,11 @@ class GeneralizedAlpha:
         self.predictor = predictor
         self._prev = None
         self.max_halvings = max_halvings
+        if error_tolerance is not None and not (np.isfinite(error_tolerance) and error_tolerance > 0):
+            raise ValueError(f"error_tolerance = {error_tolerance!r} is out of range: must be > 0 (or None)")
+        self.error_tolerance = error_tolerance
+        self.coarsen_after = 8       # accepted substeps in a row before the step grows again
+        self._level = self._good = 0
         self.factorization_cost = factorization_cost   # [Newton iterations]; 0: refresh only when stalled
         self.single_precision_solves = single_precision_solves   # see solver.linalg (never in a retried step)
         self._retrying = False
@@ -336,23 +354,64 @@ class GeneralizedAlpha:
             P = self.dae.corotation(q_ref, q)
         return P.apply(lu.solve(P.apply(rhs, transpose=True))), P
 
+    def local_error(self, s0: State, s1: State) -> float:
+        """Estimated local error [m] of the step from ``s0`` to ``s1``: ``dt^2 |beta - 1/6|`` times the
+        largest change of the Newmark acceleration ``a`` (dimensionless coordinates times the length
+        scale), the leading term of the displacement's truncation error (Geradin & Cardona, Flexible
+        Multibody Dynamics, 2001, sec. 12.4)."""
+        da = _max_weighted_difference(s1.a, s0.a, self._coord_scale)
+        return self.dt**2 * abs(self.beta - 1.0 / 6.0) * da
+
     def step(self, s: State) -> State:
-        """One step of size dt from ``s``. A step whose Newton iteration fails is split into two
-        halves (recursively, down to dt / 2**max_halvings), which then must converge; otherwise
-        :class:`StepError` is raised. The states returned always lie on the dt grid."""
-        try:
-            return self._step(s)
-        except StepError as exc:
-            if self._depth >= self.max_halvings:
-                raise
-            error = exc
-        half = self._half_integrator()
-        try:
-            s_end = half.step(half.step(s))
-        except StepError:
-            raise error from None            # report the step of the caller's grid
-        self.stats.substeps += 2
-        return s_end
+        """One step of size dt from ``s``, as 2**level substeps of dt / 2**level.
+
+        The level starts at the last step's. A substep whose Newton iteration fails, or (with
+        ``error_tolerance``) whose :meth:`local_error` exceeds the tolerance, is redone at the next
+        finer level (down to dt / 2**max_halvings, where a failure raises :class:`StepError` naming the
+        caller's step). After ``coarsen_after`` accepted substeps in a row whose error estimate would
+        pass at the coarser level (4 times it, for the dt^2 term), the level goes up again where the
+        grid allows it. The states returned always lie on the dt grid."""
+        full = 1 << self.max_halvings            # the step in units of the finest substep
+        pos, level, t_goal = 0, self._level, s.t + self.dt
+        while pos < full:
+            size = full >> level
+            integ = self._at_level(level)
+            try:
+                s1 = integ._step(s)
+                tol = self.error_tolerance
+                err = integ.local_error(s, s1) if tol is not None else 0.0
+                ok = tol is None or level >= self.max_halvings or not err > tol
+                if not ok:
+                    self.stats.rejected += 1
+                    self.stats.steps -= 1
+            except StepError as exc:
+                if level >= self.max_halvings:
+                    if level == 0:
+                        raise
+                    raise StepError(t_goal, exc.residual, self.dt,
+                                    f"no substep down to dt / {full} converged at t = {exc.t:.6g} s") from None
+                ok = False
+            if not ok:
+                level += 1
+                self._good = 0
+                continue
+            s, pos = s1, pos + size
+            if level:
+                self.stats.substeps += 1
+                coarse_ok = self.error_tolerance is None or 4.0 * err <= self.error_tolerance
+                self._good = self._good + 1 if coarse_ok else 0
+                if self._good >= self.coarsen_after and pos % (2 * size) == 0:
+                    level -= 1
+                    self._good = 0
+        self._level = level
+        return s
+
+    def _at_level(self, level: int) -> "GeneralizedAlpha":
+        """The integrator of step dt / 2**level (each keeps its own factorization)."""
+        integ = self
+        for _ in range(level):
+            integ = integ._half_integrator()
+        return integ
 
     def _half_integrator(self) -> "GeneralizedAlpha":
         if self._half is None:

@@ -30,7 +30,17 @@ class SimulationError(RuntimeError):
 
 @dataclass(frozen=True)
 class RunSettings:
-    """A run: the paper's by default (released at rest from the unloaded helix, dt 5e-4, 20 s)."""
+    """A run: the paper's by default (released at rest from the unloaded helix, dt 5e-4, 20 s).
+
+    ``error_tolerance``: a step whose local error estimate
+    (:meth:`solver.integrator.GeneralizedAlpha.local_error`) exceeds it is split into substeps. The
+    3e-5 m default is twice the largest estimate of a smooth run at the app's step 2.5e-3 s (and some
+    fifty times that at 5e-4 s, where it does not act): it catches the start of the blow-ups that
+    the live step met at e = 3, 22 and 30 mm after the paper's release (estimate 1e-5 m, then 5e-5 m a
+    step before Newton failed). It acts only with numerical damping (rho_inf < 1): the undamped scheme
+    keeps the spring's highest modes, whose acceleration jitter the estimate would take for error.
+    None: no error control.
+    """
 
     t_end: float = 20.0
     dt: float = 5e-4
@@ -39,6 +49,7 @@ class RunSettings:
     displacement: float = 0.0       # [m] pulled down from the static equilibrium (start = equilibrium)
     twist: float = 0.0              # [rad] turned from the static equilibrium (start = equilibrium)
     fps: float = 60.0               # stored spring frames per simulated second
+    error_tolerance: float | None = 3e-5   # [m] local error estimate above which a step is split (see above)
 
     def validate(self) -> None:
         if not (math.isfinite(self.dt) and self.dt > 0):
@@ -55,6 +66,8 @@ class RunSettings:
             raise SimulationError(f"displacement = {self.displacement:g} m is out of range: must lie in [-0.2, 0.2] m")
         if not (math.isfinite(self.twist) and abs(self.twist) <= 4 * math.pi):
             raise SimulationError(f"twist = {self.twist:g} rad is out of range: must lie in [-4 pi, 4 pi] rad")
+        if self.error_tolerance is not None and not (math.isfinite(self.error_tolerance) and self.error_tolerance > 0):
+            raise SimulationError(f"error_tolerance = {self.error_tolerance:g} m is out of range: must be > 0")
         if not (math.isfinite(self.fps) and 0 < self.fps <= 1.0 / self.dt):
             raise SimulationError(f"fps = {self.fps:g} is out of range: must lie in (0, 1/dt = {1 / self.dt:g}]")
 
@@ -141,7 +154,8 @@ class Run:
         else:
             q0 = pulled_down(model, self.equilibrium, settings.displacement, settings.twist)
         self.integrator = GeneralizedAlpha(system, settings.dt, settings.rho_inf,
-                                           force_scale=model.force_scale, length_scale=model.length_scale)
+                                           force_scale=model.force_scale, length_scale=model.length_scale,
+                                           error_tolerance=settings.error_tolerance if settings.rho_inf < 1 else None)
         self.state0 = self.integrator.initial_state(0.0, q0, np.zeros(system.nq))
 
     def record(self, s: State) -> tuple[np.ndarray, dict]:
@@ -212,7 +226,7 @@ def collect(run: Run, progress: Callable[[float, int], None] | None = None,
     traj = Trajectory(settings, rows[:k + 1], resid[:k + 1], np.array(fsteps, dtype=int),
                       np.array(fspring).reshape(-1, nb, 12), run.z_equilibrium, time.perf_counter() - t0,
                       dict(steps=st.steps, newton_iterations=st.iterations, factorizations=st.factorizations,
-                           substeps=st.substeps))
+                           substeps=st.substeps, rejected=st.rejected))
     return traj, error
 
 

@@ -162,3 +162,39 @@ def test_failed_step_names_time_residual_and_step():
 def test_bad_step_size():
     with pytest.raises(ValueError, match="dt"):
         GeneralizedAlpha(CartesianPendulum(), 0.0)
+
+
+def test_error_control_splits_steps_and_returns_to_the_nominal_step():
+    # the local error estimate dt^2 |beta - 1/6| |a_{n+1} - a_n| varies along the swing; with a
+    # tolerance at its median about half the steps are split, the result stays on the dt grid and
+    # the step grows back where it can; with the tolerance at its minimum nearly every step is
+    # halved, so the second-order error drops to about a quarter (asserted: below 0.35)
+    dt, q0 = 2e-2, np.array([np.sin(THETA0), -np.cos(THETA0)])
+
+    def run(tol):
+        ig = GeneralizedAlpha(CartesianPendulum(), dt, 0.5, force_scale=9.81, qtol=1e-14, rtol=1e-12, gtol=1e-13,
+                              error_tolerance=tol)
+        s = ig.initial_state(0.0, q0, np.zeros(2))
+        states, levels, errs = [s], [], []
+        for s in ig.integrate(s, T_END):
+            errs.append(ig.local_error(states[-1], s))
+            states.append(s)
+            levels.append(ig._level)
+        return ig, states, levels, errs
+
+    free, states, _, errs = run(None)
+    tol = float(np.median(errs))
+    ig, controlled, levels, _ = run(tol)
+    ref = reference()
+    assert [round(s.t / dt, 9) for s in controlled] == list(range(len(controlled)))
+    assert abs(controlled[-1].t - T_END) < 1e-12
+    assert ig.stats.rejected > 0 and ig.stats.substeps > 0 and free.stats.substeps == 0
+    first = next(i for i, lv in enumerate(levels) if lv > 0)
+    assert 0 in levels[first:]                       # back to the nominal step after a split
+    _, fine, _, _ = run(float(np.min(errs)))
+    assert np.linalg.norm(fine[-1].q - ref) < 0.35 * np.linalg.norm(states[-1].q - ref)
+
+
+def test_bad_error_tolerance():
+    with pytest.raises(ValueError, match="error_tolerance"):
+        GeneralizedAlpha(CartesianPendulum(), 1e-2, error_tolerance=0.0)
