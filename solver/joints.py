@@ -171,14 +171,15 @@ class RigidConnection(Part):
 
     def _g_and_jacobian(self, q):
         """(g, dg/dq) at q, kept for the last q: the residual asks for g and g_q^T la at the same q."""
+        key = q.tobytes()                  # (18 numbers: cheaper to compare than np.array_equal)
         cache = getattr(self, "_cache_gG", None)
-        if cache is not None and np.array_equal(cache[0], q):
+        if cache is not None and cache[0] == key:
             return cache[1]
         (r1, r1q, _, A1, A1q, _), (r2, r2q, _, A2, A2q, _) = self._eval(q)
         c = np.ascontiguousarray
         g, G = _connection(c(r1, dtype=float), c(r1q, dtype=float), c(A1, dtype=float), c(A1q, dtype=float),
                            c(r2, dtype=float), c(r2q, dtype=float), c(A2, dtype=float), c(A2q, dtype=float), self.W)
-        self._cache_gG = (q.copy(), (g, G))
+        self._cache_gG = (key, (g, G))
         return g, G
 
     def g(self, t, q):

@@ -132,6 +132,27 @@ def _gyroscopic(b, g, ut, Theta):
     return out
 
 
+@nb.njit(cache=True, nogil=True)
+def _residual(q, u, a, mass, Theta, gravity, load):
+    """M a - h - load f_load in one call: (m (a_r - load g), H^T (Theta (H a_theta + H' theta')
+    + omega x Theta omega)) (module docstring)."""
+    H, H_t, _ = _H_compiled(q[4], q[5])
+    ut = u[3:6]
+    om = H @ ut
+    Hdot = np.zeros((3, 3))
+    for k in range(3):
+        Hdot += H_t[:, :, k] * ut[k]
+    Tom = Theta @ om
+    v = Theta @ (H @ a[3:6] + Hdot @ ut) + np.array([om[1] * Tom[2] - om[2] * Tom[1],
+                                                      om[2] * Tom[0] - om[0] * Tom[2],
+                                                      om[0] * Tom[1] - om[1] * Tom[0]])
+    R = np.empty(6)
+    for i in range(3):
+        R[i] = mass * (a[i] - load * gravity[i])
+    R[3:] = H.T @ v
+    return R
+
+
 def skew(v):
     """The matrix of v x (.)."""
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
@@ -230,6 +251,12 @@ class RigidBodyCardan(Part):
 
     def f_load(self, t, q):
         return np.concatenate((self.mass * self.gravity, np.zeros(3)))
+
+    def residual(self, t, q, u, a, la, load: float = 1.0):
+        """M a - h - load f_load in one compiled call (the Part default composes four functions)."""
+        c = np.ascontiguousarray
+        return _residual(c(q, dtype=np.float64), c(u, dtype=np.float64), c(a, dtype=np.float64), self.mass,
+                         self.Theta, self.gravity, float(load)), None
 
     def corotation(self, q_ref, q):
         R = cardan_matrix(q[3:6]) @ cardan_matrix(q_ref[3:6]).T
