@@ -243,7 +243,11 @@ class GeneralizedAlpha:
             raise ValueError(f"error_tolerance = {error_tolerance!r} is out of range: must be > 0 (or None)")
         self.error_tolerance = error_tolerance
         self.coarsen_after = 8       # accepted substeps in a row before the step grows again
+        self.distrust_time = 0.1     # [s] the error estimate is ignored this long where halving did not help
         self._level = self._good = 0
+        self._wait, self._coarsened = self.coarsen_after, False
+        self._rejected_error = None  # (level, estimate) of the last rejection by the estimate
+        self._distrust_until = -np.inf
         self.factorization_cost = factorization_cost   # [Newton iterations]; 0: refresh only when stalled
         self.single_precision_solves = single_precision_solves   # see solver.linalg (never in a retried step)
         self._retrying = False
@@ -368,41 +372,54 @@ class GeneralizedAlpha:
         The level starts at the last step's. A substep whose Newton iteration fails, or (with
         ``error_tolerance``) whose :meth:`local_error` exceeds the tolerance, is redone at the next
         finer level (down to dt / 2**max_halvings, where a failure raises :class:`StepError` naming the
-        caller's step). After ``coarsen_after`` accepted substeps in a row whose error estimate would
-        pass at the coarser level (4 times it, for the dt^2 term), the level goes up again where the
-        grid allows it. The states returned always lie on the dt grid."""
+        caller's step). After ``coarsen_after`` accepted substeps in a row the level goes up again
+        where the grid allows it; if the first substep at the coarser level fails too, the next try
+        waits twice as long (up to 64 times). An estimate that does not fall by half when the step is halved does not
+        measure a truncation error (a high-frequency vibration of the spring that the finer step
+        resolves instead of damping it): the estimate is then ignored for ``distrust_time`` of
+        simulated time, in which only failed Newton iterations split steps. The states returned
+        always lie on the dt grid."""
         full = 1 << self.max_halvings            # the step in units of the finest substep
         pos, level, t_goal = 0, self._level, s.t + self.dt
         while pos < full:
             size = full >> level
             integ = self._at_level(level)
+            tol = self.error_tolerance if s.t >= self._distrust_until else None
             try:
                 s1 = integ._step(s)
-                tol = self.error_tolerance
                 err = integ.local_error(s, s1) if tol is not None else 0.0
                 ok = tol is None or level >= self.max_halvings or not err > tol
-                if not ok:
-                    self.stats.rejected += 1
-                    self.stats.steps -= 1
             except StepError as exc:
                 if level >= self.max_halvings:
                     if level == 0:
                         raise
                     raise StepError(t_goal, exc.residual, self.dt,
                                     f"no substep down to dt / {full} converged at t = {exc.t:.6g} s") from None
-                ok = False
+                ok, err = False, np.nan
+            if self._coarsened:          # the first substep after the step grew: back off if it failed
+                self._wait = self.coarsen_after if ok else min(2 * self._wait, 64 * self.coarsen_after)
+                self._coarsened = False
             if not ok:
+                if np.isfinite(err):
+                    self.stats.rejected += 1
+                    self.stats.steps -= 1
+                    self._rejected_error = (level + 1, err)
                 level += 1
                 self._good = 0
                 continue
+            if tol is not None and self._rejected_error is not None:
+                refined_at, coarse_err = self._rejected_error
+                self._rejected_error = None
+                if level == refined_at and err > 0.5 * coarse_err:
+                    self._distrust_until = s1.t + self.distrust_time
             s, pos = s1, pos + size
             if level:
                 self.stats.substeps += 1
-                coarse_ok = self.error_tolerance is None or 4.0 * err <= self.error_tolerance
-                self._good = self._good + 1 if coarse_ok else 0
-                if self._good >= self.coarsen_after and pos % (2 * size) == 0:
+                self._good += 1
+                if self._good >= self._wait and pos % (2 * size) == 0:
                     level -= 1
                     self._good = 0
+                    self._coarsened = True
         self._level = level
         return s
 
