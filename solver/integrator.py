@@ -42,7 +42,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .linalg import BandLU
+from .blocktri import BlockTriLU
 
 
 @nb.njit(cache=True, nogil=True)
@@ -209,14 +209,15 @@ class GeneralizedAlpha:
     0.066 deg over the 20 s, 5 % and 2 % of what halving dt changes (0.46 mm, 2.7 deg), for 3.27
     instead of 3.60 iterations and 4642 instead of 5595 factorizations.
     ``single_precision_solves``: factor and solve the iteration matrix in float32 where the check of
-    :class:`solver.linalg.BandLU` passes (a retried step always uses float64).
+    the linear solver passes (:class:`solver.blocktri.BlockTriLU`, or a :class:`solver.linalg.BandLU`
+    given as ``linear_solver``; a retried step always uses float64).
     """
 
     def __init__(self, dae, dt: float, rho_inf: float = 0.5, force_scale: float = 1.0, length_scale: float = 1.0,
                  rtol: float = 1e-6, gtol: float = 1e-10, max_iter: int = 12, contraction: float = 0.8,
                  anderson: int = 4, qtol: float = 1e-7, predictor: str = "quadratic",
                  max_halvings: int = 5, factorization_cost: float = 10.0, single_precision_solves: bool = True,
-                 error_tolerance: float | None = None):
+                 error_tolerance: float | None = None, linear_solver=BlockTriLU):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} is out of range: must be > 0")
         self.dae = dae
@@ -239,6 +240,7 @@ class GeneralizedAlpha:
         self.predictor = predictor
         self._prev = None
         self.max_halvings = max_halvings
+        self.linear_solver = linear_solver     # a class: (weights=...) -> .factor(J, single), .solve(b)
         if error_tolerance is not None and not (np.isfinite(error_tolerance) and error_tolerance > 0):
             raise ValueError(f"error_tolerance = {error_tolerance!r} is out of range: must be > 0 (or None)")
         self.error_tolerance = error_tolerance
@@ -325,11 +327,11 @@ class GeneralizedAlpha:
         self.stats.factorizations += 1
         self._factored_at = self.stats.steps
         try:
-            lu = BandLU(weights=self._aa_weight) if self._band is None else self._band
+            lu = self.linear_solver(weights=self._aa_weight) if self._band is None else self._band
             lu.factor(J, single=self.single_precision_solves and not self._retrying)
             self._band = lu
             self._lu = (lu, q.copy())
-        except RuntimeError as exc:             # BandLU: "Factor is exactly singular"
+        except RuntimeError as exc:             # the LU: "Factor is exactly singular"
             self._lu = None
             raise StepError(t, np.inf, self.dt, f"the iteration matrix is singular ({exc})") from None
 

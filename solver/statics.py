@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .linalg import BandLU
+from .blocktri import BlockTriLU
 from .system import System
 
 
@@ -41,13 +41,13 @@ def kkt_solve(K: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
 
 
 class _KKTSolver:
-    """The Newton matrices of one static solve share a pattern: LAPACK band LU in the pattern's band
-    ordering (:class:`solver.linalg.BandLU`, double precision, partial pivoting; the ordering is
-    computed once), 2 ms a solve against SuperLU's 16 ms; SuperLU where the band LU finds the matrix
-    singular."""
+    """The Newton matrices of one static solve share a pattern: the block-tridiagonal LU of the
+    integrator (:class:`solver.blocktri.BlockTriLU`, double precision, partial pivoting; the
+    ordering is computed once), 2.5 ms a factorization against SuperLU's 16 ms; SuperLU where it
+    finds the matrix singular."""
 
     def __init__(self):
-        self._lu = BandLU()
+        self._lu = BlockTriLU()
 
     def __call__(self, K: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
         try:

@@ -109,23 +109,28 @@ def test_small_swing_has_the_linearized_frequencies(paper_card):
     assert np.all(np.abs(w_fit / w_fe - 1) < 0.01), (w_fit, w_fe)
 
 
-def test_single_precision_solves_land_on_the_same_steps(model):
-    # 400 steps of the paper's release, the Newton solves in float32 (the default) and in float64.
-    # Each step stops within about qtol (1e-7 m) of the exact step, whatever the linear solver, so
-    # for this stable scheme n steps may differ by at most about n qtol.
+def test_linear_solvers_land_on_the_same_steps(model):
+    # 400 steps of the paper's release with the Newton solves by the block-tridiagonal LU in float32
+    # (the default) and float64, and by the band LU (the earlier solver) in float32, each against the
+    # band LU in float64. Each step stops within about qtol (1e-7 m) of the exact step, whatever the
+    # linear solver, so for this stable scheme n steps may differ by at most about n qtol.
+    from solver.blocktri import BlockTriLU
+    from solver.linalg import BandLU
     from solver.simulation import Run
 
     poses, iterations = {}, {}
-    for single in (True, False):
+    for key in ((BandLU, False), (BlockTriLU, True), (BlockTriLU, False), (BandLU, True)):
         run = Run(model, RunSettings(t_end=0.2, dt=5e-4))
         gi = run.integrator
-        gi.single_precision_solves = single
+        gi.linear_solver, gi.single_precision_solves = key
         s = run.state0
         for s in gi.integrate(s, 0.2):
             pass
-        assert gi._band.solving_in_single == single
-        poses[single], iterations[single] = s.q[model.bob.my_qDOF], gi.stats.iterations
-    n = 400
-    assert np.abs(poses[True][:3] - poses[False][:3]).max() < n * gi.qtol
-    assert np.abs(poses[True][3:] - poses[False][3:]).max() < n * gi.qtol / model.length_scale
-    assert iterations[True] <= 1.1 * iterations[False]        # the rounding barely slows the iteration
+        assert isinstance(gi._band, key[0]) and gi._band.solving_in_single == key[1]
+        poses[key], iterations[key] = s.q[model.bob.my_qDOF], gi.stats.iterations
+    n, ref = 400, poses[(BandLU, False)]
+    for key, pose in poses.items():
+        assert np.abs(pose[:3] - ref[:3]).max() < n * gi.qtol, key
+        assert np.abs(pose[3:] - ref[3:]).max() < n * gi.qtol / model.length_scale, key
+        # the rounding of float32 factors barely slows the iteration
+        assert iterations[key] <= 1.1 * iterations[(BandLU, False)], key
