@@ -135,6 +135,26 @@ def _anderson(x, f, w, f_prev, gx_prev, dF, dG, stored, slot):
 
 
 @nb.njit(cache=True, nogil=True)
+def _newton_rhs(R, g, row_scale, beta_p):
+    """(-[R; g / beta'], max |R row_scale|, max |g|): the Newton right-hand side with the constraint
+    rows scaled (module docstring) and the two residual norms of the stopping test, in one pass."""
+    nq, nla = R.shape[0], g.shape[0]
+    rhs = np.empty(nq + nla)
+    fr = gr = 0.0
+    for i in range(nq):
+        rhs[i] = -R[i]
+        v = abs(R[i] * row_scale[i])
+        if not v <= fr:          # NaN propagates
+            fr = v
+    for i in range(nla):
+        rhs[nq + i] = -g[i] / beta_p
+        v = abs(g[i])
+        if not v <= gr:
+            gr = v
+    return rhs, fr, gr
+
+
+@nb.njit(cache=True, nogil=True)
 def _max_weighted_difference(x, y, w):
     """max_i |w_i (x_i - y_i)| (NaN propagates)."""
     m = 0.0
@@ -306,9 +326,6 @@ class GeneralizedAlpha:
         R = dae.Mu(t, q, udot) - dae.h(t, q, u) - dae.W_la(t, q, la)
         g = dae.g(t, q)
         return R, g
-
-    def _norm(self, R, g) -> tuple[float, float]:
-        return float(np.abs(R * self.row_scale).max(initial=0)), float(np.abs(g).max(initial=0))
 
     def iteration_matrix(self, t, q, u, udot, la) -> sp.csc_matrix:
         """``[[M + beta' K + gamma' D, -W], [G, 0]]`` with K = d(Ma - h - W la)/dq, D = -dh/du."""
@@ -505,14 +522,14 @@ class GeneralizedAlpha:
             udot, la = x[:nq], x[nq:]
             a, q, u = self._kinematics(s, udot)
             R, g = self._residual(t, q, u, udot, la)
-            fr, gr = self._norm(R, g)
+            rhs, fr, gr = _newton_rhs(R, g, self.row_scale, self.beta_p)
             if not (np.isfinite(fr) and np.isfinite(gr)):
                 return None, fr, gr
             if fr <= self.rtol and gr <= self.gtol:
                 return self._accept(t, q, u, a, udot, la, it, gr), fr, gr
             if it == max_iter:
                 break
-            f, P = self._solve(q, -np.concatenate((R, g / self.beta_p)), P)
+            f, P = self._solve(q, rhs, P)
             if self.anderson and f_prev is not None:
                 stored = min(stored + 1, self.anderson)
                 x_new, gx, step = _anderson(x, f, self._aa_weight, f_prev, gx_prev, dF, dG, stored, slot)
