@@ -36,6 +36,8 @@ from solver.simulation import Run, RunSettings, collect  # noqa: E402
 from wilberviz.live import LIVE_DT, LiveSession, LiveSettings, Statics  # noqa: E402
 from wilberviz.serve import App  # noqa: E402
 
+from _host import print_host_speed  # noqa: E402
+
 
 def rss_mb() -> float:
     with open("/proc/self/status") as f:
@@ -185,6 +187,7 @@ def main() -> None:
     if not args.skip_accuracy:
         print("5. accuracy", flush=True)
         accuracy(params, statics, args.dt)
+    print_host_speed()
 
 
 if __name__ == "__main__":
