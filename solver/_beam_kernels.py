@@ -454,3 +454,172 @@ def residual_forces(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, nq, 
         for mm in range(12 * nn):
             f[dofs[mm]] += fe[mm]
     return f, gv, E
+
+
+
+@nb.njit(cache=True, nogil=True)
+def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me, cM, cK, Ae, Ge):
+    """One pass for the beam's share of the Newton matrix, into ``Ae`` (ne, 12(p+1), 12(p+1)) and
+    ``Ge`` (ne, 6(p+1), 12(p+1)) (overwritten): ``Ae[e] = cM Me[e] + cK (Ke[e] - Ko[e])`` and the
+    constraint Jacobian blocks ``Ge[e]``.
+
+    Ke = d^2 E/dq^2 as :func:`stiffness` (eq. (2)), Ko = d(W la)/dq as :func:`ortho_forces_jacobian`
+    and Ge as :func:`ortho_jacobian` (eq. (4), at the first ``n_ortho`` points of the table: the full
+    Gauss rule), Me the constant mass blocks (eq. (3)). The strain gradient row of strain s reads two
+    fields only (Gamma_i: r and d_i; K_i: d_j and d_k), 6(p+1) of the element's coordinates, the same
+    ones at every point: its outer products are summed over the element's points in that compact
+    (dense) space and added into Ae once per element. The second-order terms and Ko are likewise summed
+    as node-pair tables first. Ae is symmetric: its upper triangle is summed, then mirrored.
+    """
+    ne, ng, nn = N.shape
+    nd = 12 * nn
+    ns = 6 * nn                      # coordinates a strain gradient row reads
+    rp = np.zeros(3)
+    d = np.zeros((3, 3))
+    dp = np.zeros((3, 3))
+    # the coordinates strain s reads, ascending: per node the lower field's 3, then the higher's
+    gi = np.zeros((6, ns), dtype=np.int64)
+    for s in range(6):
+        if s < 3:
+            lo, hi = 0, 1 + s
+        else:
+            j, k = _CYC[s - 3, 1], _CYC[s - 3, 2]
+            lo, hi = 1 + min(j, k), 1 + max(j, k)
+        for a in range(nn):
+            for x in range(3):
+                gi[s, 6 * a + x] = 12 * a + 3 * lo + x
+                gi[s, 6 * a + 3 + x] = 12 * a + 3 * hi + x
+    gv = np.zeros(ns)
+    S1 = np.zeros((6, ns, ns))       # sum over points of c_s G_s G_s^T, compact
+    SG = np.zeros((3, nn, nn))       # sum of cg dN_a N_b (Gamma_i: r_a, d_i b)
+    SK = np.zeros((3, nn, nn))       # sum of ck N_a dN_b (K_i: +(d_k a, d_j b), -(d_j a, d_k b))
+    SL = np.zeros((nn, nn, 3, 3))    # sum of w N_b N_c Lambda_ij
+    L = np.zeros((3, 3))
+    for e in range(ne):
+        A = Ae[e]
+        A[:, :] = 0.0
+        Ge[e] = 0.0
+        S1[:, :, :] = 0.0
+        SG[:, :, :] = 0.0
+        SK[:, :, :] = 0.0
+        SL[:, :, :, :] = 0.0
+        dofs = eldof[e]
+        for g in range(ng):
+            wg = w[e, g]
+            if wg == 0.0:
+                continue
+            Ng, dNg = N[e, g], dN[e, g]
+            Jg = J[e, g]
+            _fill_point_fields(q, dofs, Ng, dNg, nn, rp, d, dp)
+            iJ = 1.0 / Jg
+            for i in range(3):
+                j, k = _CYC[i, 1], _CYC[i, 2]
+                # Gamma_i = r'.d_i / J: first-order part
+                cs = cK * wg * Jg * kG[e, g, i]
+                if cs != 0.0:
+                    for a in range(nn):
+                        for x in range(3):
+                            gv[6 * a + x] = dNg[a] * d[i, x] * iJ
+                            gv[6 * a + 3 + x] = Ng[a] * rp[x] * iJ
+                    Si = S1[i]
+                    for p in range(ns):
+                        gm = cs * gv[p]
+                        for r in range(ns):
+                            Si[p, r] += gm * gv[r]
+                    G = (rp[0] * d[i, 0] + rp[1] * d[i, 1] + rp[2] * d[i, 2]) * iJ
+                    cg = cK * wg * kG[e, g, i] * (G - Gam0[e, g, i])       # J * (1/J)
+                    for a in range(nn):
+                        for b in range(nn):
+                            SG[i, a, b] += cg * dNg[a] * Ng[b]
+                # K_i = (d_k.d_j' - d_j.d_k') / 2J
+                cs = cK * wg * Jg * kK[e, g, i]
+                if cs != 0.0:
+                    for a in range(nn):
+                        for x in range(3):
+                            vj = 0.5 * iJ * (dNg[a] * d[k, x] - Ng[a] * dp[k, x])   # d/dd_j (+ d_j')
+                            vk = 0.5 * iJ * (Ng[a] * dp[j, x] - dNg[a] * d[j, x])   # d/dd_k (+ d_k')
+                            if j < k:
+                                gv[6 * a + x], gv[6 * a + 3 + x] = vj, vk
+                            else:
+                                gv[6 * a + x], gv[6 * a + 3 + x] = vk, vj
+                    Si = S1[3 + i]
+                    for p in range(ns):
+                        gm = cs * gv[p]
+                        for r in range(ns):
+                            Si[p, r] += gm * gv[r]
+                    sk = 0.0
+                    for x in range(3):
+                        sk += d[k, x] * dp[j, x] - d[j, x] * dp[k, x]
+                    ck = cK * 0.5 * wg * kK[e, g, i] * (0.5 * sk * iJ - Kap0[e, g, i])   # J * (1/(2J))
+                    for a in range(nn):
+                        for b in range(nn):
+                            SK[i, a, b] += ck * Ng[a] * dNg[b]
+            if g < n_ortho:
+                # eq. (4): Ge, and Lambda for d(W la)/dq = w N_b N_c Lambda_ij (d_i^b, d_j^c)
+                L[:, :] = 0.0
+                for a in range(nn):
+                    for p in range(6):
+                        i, j = PAIRS[p, 0], PAIRS[p, 1]
+                        lv = Ng[a] * la[6 * (e + a) + p]
+                        if i == j:
+                            L[i, i] += 2.0 * lv
+                        else:
+                            L[i, j] += lv
+                            L[j, i] += lv
+                for a in range(nn):
+                    for b in range(nn):
+                        c = wg * Ng[a] * Ng[b]
+                        for p in range(6):
+                            i, j = PAIRS[p, 0], PAIRS[p, 1]
+                            for x in range(3):
+                                Ge[e, 6 * a + p, 12 * b + 3 + 3 * i + x] += c * d[j, x]
+                                Ge[e, 6 * a + p, 12 * b + 3 + 3 * j + x] += c * d[i, x]
+                        for i in range(3):
+                            for j in range(3):
+                                SL[a, b, i, j] += c * L[i, j]
+        # into the upper triangle of A: the compact first-order sums (gi ascending: r >= p is m <= n)
+        for s in range(6):
+            Ss = S1[s]
+            for p in range(ns):
+                m = gi[s, p]
+                for r in range(p, ns):
+                    A[m, gi[s, r]] += Ss[p, r]
+        # second-order terms, each coordinate pair once
+        for i in range(3):
+            j, k = _CYC[i, 1], _CYC[i, 2]
+            for a in range(nn):
+                for b in range(nn):
+                    vg = SG[i, a, b]
+                    vk = SK[i, a, b]
+                    for x in range(3):
+                        m, n = 12 * a + x, 12 * b + 3 + 3 * i + x
+                        if m < n:
+                            A[m, n] += vg
+                        else:
+                            A[n, m] += vg
+                        m, n = 12 * a + 3 + 3 * k + x, 12 * b + 3 + 3 * j + x
+                        if m < n:
+                            A[m, n] += vk
+                        else:
+                            A[n, m] += vk
+                        m, n = 12 * a + 3 + 3 * j + x, 12 * b + 3 + 3 * k + x
+                        if m < n:
+                            A[m, n] -= vk
+                        else:
+                            A[n, m] -= vk
+        # -cK Ko and cM Me (r, d2, d3 blocks only: no d1 inertia, notes item 8)
+        for b in range(nn):
+            for c in range(b, nn):
+                for i in range(3):
+                    for j in range(0 if c > b else i, 3):
+                        lij = cK * SL[b, c, i, j]
+                        for x in range(3):
+                            A[12 * b + 3 + 3 * i + x, 12 * c + 3 + 3 * j + x] -= lij
+                for f in range(4):
+                    if f != 1:
+                        for x in range(3):
+                            m, n = 12 * b + 3 * f + x, 12 * c + 3 * f + x
+                            A[m, n] += cM * Me[e, m, n]
+        for m in range(nd):
+            for n in range(m + 1, nd):
+                A[n, m] = A[m, n]

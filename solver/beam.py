@@ -100,6 +100,7 @@ class DirectorBeam(Part):
         self.J = self._metric(mesh.quadrature)
         self._cache_internal = None
         self._cache_g = None
+        self._iter_buffers = None
         self._triples = np.arange(self.nq).reshape(-1, 3)     # r, d1, d2, d3 of every control point
         # strain-energy quadratures: bending and torsion (K_i) with the full Gauss rule; axial and
         # shear strains (Gamma_i) with the reduced rule unless told otherwise (module docstring)
@@ -236,6 +237,18 @@ class DirectorBeam(Part):
     def W_la_q(self, t, q, la):
         Ke = kern.ortho_forces_jacobian(np.ascontiguousarray(la), self.eldof, self._N, self._w)
         return self._pat_qq[0], self._pat_qq[1], Ke.ravel()
+
+    def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0):
+        """The Newton matrix's beam share in one compiled pass (:func:`solver._beam_kernels.iteration_blocks`):
+        the single element-block term ``cM M + cK (K - d(W la)/dq)`` and g_q, in buffers the next call
+        overwrites (the beam's h_u and f_load_q vanish, its Mu_q too: M is constant)."""
+        if self._iter_buffers is None:
+            ne, nd = self.eldof.shape
+            self._iter_buffers = (np.empty((ne, nd, nd)), np.empty((ne, nd // 2, nd)))
+        Ae, Ge = self._iter_buffers
+        kern.iteration_blocks(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof, *self._energy_rule,
+                              self._n_ortho, self.mass_matrix_elements, float(cM), float(cK), Ae, Ge)
+        return [(self._pat_qq[0], self._pat_qq[1], Ae.reshape(-1), 1.0)], (self._pat_g[0], self._pat_g[1], Ge.reshape(-1))
 
     def strain_energy(self, q) -> float:
         return self._internal(q)[1]

@@ -11,6 +11,11 @@ Every part exposes the same few functions of (t, q, u), each on its own slice ``
 - ``energies(t, q, u)``: a dict of named energies [J]
 - ``residual(t, q, u, a, la, load)``: this part's share of ``(M a - h - load f_load - W la, g)``; the
   default composes it from the functions above, and a part may override it with one pass
+- ``iteration_terms(t, q, u, a, la, cM, cK, cD, load)``: this part's share of the Newton matrix
+  (:meth:`System.iteration_matrix`), as coefficient-weighted triplets of
+  ``cM M + cK (Mu_q - h_q - load f_load_q - W_la_q) - cD h_u`` and g_q; the default lists the
+  functions above term by term, and a part may override it with one pass that returns a single
+  combined term (the matrix analogue of ``residual``)
 
 Parts that own coordinates have ``nq > 0`` and initial values ``q0``, ``u0``; interactions (joints,
 loads) have ``nq = 0`` and set ``qDOF`` from the parts they connect in ``assembler_callback``.
@@ -108,6 +113,20 @@ class Part:
             return R, None
         Wla = self.W_la(t, q, la)
         return (-Wla if R is None else R - Wla), self.g(t, q)
+
+    def iteration_terms(self, t, q, u, a, la, cM: float, cK: float, cD: float, load: float = 1.0):
+        """This part's share of the Newton matrix: ``(terms, G)``, ``terms`` a list of ``(r, c, v, coef)``
+        (local triplets on qDOF x qDOF, each scaled by coef) summing to
+        ``cM M + cK (Mu_q - h_q - load f_load_q - W_la_q) - cD h_u``, and ``G`` the g_q triplets (None
+        without multipliers). The triplet index arrays must be the same objects from call to call (the
+        assembler then reuses its scatter maps); values may live in a buffer the next call overwrites.
+        """
+        terms = [(*self.M(t, q), cM), (*self.Mu_q(t, q, a), cK), (*self.h_q(t, q, u), -cK),
+                 (*self.f_load_q(t, q), -cK * load), (*self.h_u(t, q, u), -cD)]
+        if not self.nla:
+            return terms, None
+        terms.append((*self.W_la_q(t, q, la), -cK))
+        return terms, self.g_q(t, q)
 
     def corotation(self, q_ref, q):
         """How this part's vectors turn between two configurations, for reusing an iteration matrix.
@@ -297,21 +316,18 @@ class System:
 
         ``[[cM M + cK (d(Ma)/dq - dh/dq - d(W la)/dq) - cD dh/du, -W], [W^T, 0]]``
 
-        Every term is scattered with its coefficient by the assembler (no sums of value arrays here).
+        Each part gives its terms (:meth:`Part.iteration_terms`: one combined array for parts with a
+        one-pass override); every term is scattered with its coefficient by the assembler.
         """
         n = self.nq
         blocks = []
-        for p in self.parts:
-            qp, up = q[p.qDOF], u[p.qDOF]
-            terms = [(p.M(t, qp), cM), (p.Mu_q(t, qp, a[p.qDOF]), cK), (p.h_q(t, qp, up), -cK),
-                     (p.f_load_q(t, qp), -cK * self.load), (p.h_u(t, qp, up), -cD)]
-            if p.nla:
-                terms.append((p.W_la_q(t, qp, la[p.laDOF]), -cK))
-            for (r, c, v), coef in terms:
+        for p, idx, lidx in self._index:
+            terms, G = p.iteration_terms(t, q[idx], u[idx], a[idx], la[lidx], cM, cK, cD, self.load)
+            for r, c, v, coef in terms:
                 if len(r) and coef != 0.0:
                     blocks.append((r, c, v, p.qDOF, p.qDOF, coef))
-            if p.nla:
-                r, c, v = p.g_q(t, qp)
+            if G is not None:
+                r, c, v = G
                 rows = self._kkt_rows.setdefault(id(p), n + p.laDOF)
                 blocks.append((r, c, v, rows, p.qDOF))          # W^T below
                 blocks.append((c, r, v, p.qDOF, rows, -1.0))    # -W to the right

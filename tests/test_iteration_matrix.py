@@ -1,0 +1,99 @@
+"""The Newton matrix from the parts' one-pass ``iteration_terms`` against the composed formula.
+
+``System.iteration_matrix`` sums each part's one-pass term (beam, bob, joints); the reference is
+``[[cM M + cK (Mu_q - h_q - W_la_q) - cD h_u, -W], [W^T, 0]]`` assembled with scipy.sparse from the
+separate interface functions. The same sums in another order: equal to rounding.
+"""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from solver.beam import CrossSection, DirectorBeam
+from solver.bspline import Mesh
+from solver.joints import BeamNodeFrame, BodyFrame, FixedFrame, RigidConnection
+from solver.loads import BodyLoad, NodeLoad
+from solver.params import Parameters
+from solver.pendulum import Pendulum
+from solver.reference import fit_reference, helix
+from solver.rigid_body import RigidBodyCardan
+from solver.system import Part, System
+
+RNG = np.random.default_rng(7)
+
+
+def small_system():
+    mesh = Mesh(16, 3)
+    Q0, _ = fit_reference(mesh, helix(0.016, 2.0, 0.002))
+    g = np.array([0, 0, -9.81])
+    beam = DirectorBeam(mesh, CrossSection.circular(1e-3, 206e9, 81.5e9, 7850.0), Q0, gravity=g,
+                        stabilization=0.01)
+    bob = RigidBodyCardan(0.47, np.diag([1.4e-4, 1.5e-4, 1.2e-4]), [0, 0, -0.0255, 0, 0, 0], gravity=g)
+    clamp = RigidConnection(BeamNodeFrame(beam, -1), FixedFrame(Q0[-1, :3], Q0[-1, 3:].reshape(3, 3).T), Q0[-1],
+                            np.zeros(0))
+    joint = RigidConnection(BeamNodeFrame(beam, 0), BodyFrame(bob, Q0[0, :3] - bob.q0[:3]), Q0[0], bob.q0)
+    load = BodyLoad(bob, force=[0.1, 0.2, -0.3], moment=[1e-3, -2e-3, 3e-3])
+    tip = NodeLoad(beam, 3, force=[0.1, 0, 0], moment=[0.01, 0.02, -0.03])
+    return System([beam, bob, clamp, joint, load, tip]), bob
+
+
+def reference_matrix(s, t, q, u, a, la, cM, cK, cD):
+    K = cM * s.M(t, q) + cK * (s.Mu_q(t, q, a) - s.h_q(t, q, u) - s.W_la_q(t, q, la)) - cD * s.h_u(t, q, u)
+    G = s.g_q(t, q)
+    return sp.bmat([[K, -G.T], [G, None]], format="csc")
+
+
+def random_state(s, bob):
+    q = s.q0 + 1e-3 * RNG.standard_normal(s.nq)
+    q[bob.my_qDOF[3:]] += [0.7, 0.3, -0.2]            # large angles for the bob
+    return q, RNG.standard_normal(s.nq), RNG.standard_normal(s.nq), RNG.standard_normal(s.nla)
+
+
+def assert_close(J, R):
+    scale = abs(R).max()
+    assert abs(J - R).max() <= 1e-12 * scale
+
+
+@pytest.mark.parametrize("model", ["small", "paper"])
+def test_iteration_matrix_is_the_composed_formula(model):
+    if model == "small":
+        s, bob = small_system()
+    else:
+        m = Pendulum(Parameters())
+        s, bob = m.system, m.bob
+    q, u, a, la = random_state(s, bob)
+    for cM, cK, cD, load in ((1.0, 0.37, 0.61, 1.0), (0.0, 1.0, 0.0, 0.4), (2.5, 1.3e-7, 4.1e-4, 1.0)):
+        s.load = load
+        for _ in range(2):                 # the second call reuses the assembler's maps and the buffers
+            J = s.iteration_matrix(0.3, q, u, a, la, cM, cK, cD)
+            assert J.shape == (s.nq + s.nla,) * 2
+            assert_close(J, reference_matrix(s, 0.3, q, u, a, la, cM, cK, cD))
+    s.load = 1.0
+
+
+def test_one_pass_terms_are_the_default_terms():
+    # every part's iteration_terms against Part's default (term by term from M, Mu_q, h_q, ...)
+    s, bob = small_system()
+    q, u, a, la = random_state(s, bob)
+    cM, cK, cD, load = 1.3, 0.7, 0.2, 0.8
+
+    def dense(terms, n):
+        out = np.zeros((n, n))
+        for r, c, v, coef in terms:
+            np.add.at(out, (r, c), coef * np.asarray(v).ravel())
+        return out
+
+    for p in s.parts:
+        if not len(p.qDOF):
+            continue
+        qp, up, ap, lp = q[p.qDOF], u[p.qDOF], a[p.qDOF], la[p.laDOF]
+        terms, G = p.iteration_terms(0.0, qp, up, ap, lp, cM, cK, cD, load)
+        ref, G_ref = Part.iteration_terms(p, 0.0, qp, up, ap, lp, cM, cK, cD, load)
+        n = len(p.qDOF)
+        A, A_ref = dense(terms, n), dense(ref, n)
+        assert np.abs(A - A_ref).max() <= 1e-12 * max(np.abs(A_ref).max(), 1e-300), p.name
+        if G_ref is None:
+            assert G is None
+        else:
+            assert_close(sp.coo_matrix((G[2], (G[0], G[1])), shape=(p.nla, n)).tocsr(),
+                         sp.coo_matrix((G_ref[2], (G_ref[0], G_ref[1])), shape=(p.nla, n)).tocsr())
