@@ -14,7 +14,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .rigid_body import RigidBodyCardan, body_point, cardan_derivatives, cardan_matrix
+from .rigid_body import RigidBodyCardan, body_point, body_point_second, cardan_matrix
 from .system import Part
 
 
@@ -49,15 +49,10 @@ class BodyFrame:
         self.n = 6
 
     def evaluate(self, q, second: bool = False):
+        if second:
+            return body_point_second(np.ascontiguousarray(q, dtype=np.float64), self.p)
         r, r_q, A, A_q = body_point(np.ascontiguousarray(q, dtype=np.float64), self.p)
-        if not second:
-            return r, r_q, None, A, A_q, None
-        A_tt = cardan_derivatives(q[3:6])[2]
-        r_qq = np.zeros((3, 6, 6))
-        r_qq[:, 3:, 3:] = np.tensordot(A_tt, self.p, axes=([1], [0]))
-        A_qq = np.zeros((3, 3, 6, 6))
-        A_qq[:, :, 3:, 3:] = A_tt
-        return r, r_q, r_qq, A, A_q, A_qq
+        return r, r_q, None, A, A_q, None
 
     def rotation(self, q_ref, q):
         return cardan_matrix(q[3:6]) @ cardan_matrix(q_ref[3:6]).T
@@ -78,15 +73,6 @@ class FixedFrame:
 
     def rotation(self, q_ref, q):
         return np.eye(3)
-
-
-def _skew_adjoint(la):
-    """Lambda with sum_ab Lambda_ab X_ab = la . skew_rows(X), skew_rows(X) = [X32 - X23, X13 - X31, X21 - X12]."""
-    L = np.zeros((3, 3))
-    L[2, 1], L[1, 2] = la[0], -la[0]
-    L[0, 2], L[2, 0] = la[1], -la[1]
-    L[1, 0], L[0, 1] = la[2], -la[2]
-    return L
 
 
 @nb.njit(cache=True, nogil=True)
@@ -129,6 +115,67 @@ def _rotation_rows(WA2T, A1q, W, A2q, A1):
         G[1, m] = X[0, 2] - X[2, 0]
         G[2, m] = X[1, 0] - X[0, 1]
     return G
+
+
+_NO_R_QQ = np.zeros((3, 0, 0))
+_NO_A_QQ = np.zeros((3, 3, 0, 0))
+
+
+@nb.njit(cache=True, nogil=True)
+def _connection_hessian(la, W, r1qq, A1, A1q, A1qq, r2qq, A2, A2q, A2qq):
+    """d(g_q^T la)/dq (n1 + n2, n1 + n2) of :func:`_connection`, frame 1's coordinates first: with
+    Lambda = skew_adjoint(la[3:]) and LW = W^T Lambda (sum_ab Lambda_ab X_ab = sum_jb LW_jb (A2^T A1)_jb),
+    la[:3] . (r1_qq - r2_qq) + sum_jbl LW_jb d^2(A2_lj A1_lb). An empty r_qq / A_qq (0 x 0 coordinate
+    axes) is a frame linear in its coordinates."""
+    n1, n2 = A1q.shape[2], A2q.shape[2]
+    n = n1 + n2
+    L = np.zeros((3, 3))
+    L[2, 1], L[1, 2] = la[3], -la[3]
+    L[0, 2], L[2, 0] = la[4], -la[4]
+    L[1, 0], L[0, 1] = la[5], -la[5]
+    LW = W.T @ L
+    K = np.zeros((n, n))
+    if r1qq.shape[1] == n1 and n1 > 0:
+        for m in range(n1):
+            for k in range(n1):
+                K[m, k] += la[0] * r1qq[0, m, k] + la[1] * r1qq[1, m, k] + la[2] * r1qq[2, m, k]
+    if r2qq.shape[1] == n2 and n2 > 0:
+        for m in range(n2):
+            for k in range(n2):
+                K[n1 + m, n1 + k] -= la[0] * r2qq[0, m, k] + la[1] * r2qq[1, m, k] + la[2] * r2qq[2, m, k]
+    # mixed: sum LW_jb A2q_lj,k A1q_lb,m
+    P = np.zeros((3, 3, n2))                 # P[l, b, k] = sum_j LW_jb A2q_lj,k
+    for l in range(3):
+        for b in range(3):
+            for k in range(n2):
+                P[l, b, k] = LW[0, b] * A2q[l, 0, k] + LW[1, b] * A2q[l, 1, k] + LW[2, b] * A2q[l, 2, k]
+    for m in range(n1):
+        for k in range(n2):
+            s = 0.0
+            for l in range(3):
+                for b in range(3):
+                    s += P[l, b, k] * A1q[l, b, m]
+            K[m, n1 + k] += s
+            K[n1 + k, m] += s
+    if A1qq.shape[2] == n1 and n1 > 0:
+        B = A2 @ LW                          # B[l, b] = sum_j A2_lj LW_jb
+        for m in range(n1):
+            for k in range(n1):
+                s = 0.0
+                for l in range(3):
+                    for b in range(3):
+                        s += B[l, b] * A1qq[l, b, m, k]
+                K[m, k] += s
+    if A2qq.shape[2] == n2 and n2 > 0:
+        B = A1 @ LW.T                        # B[l, j] = sum_b A1_lb LW_jb
+        for m in range(n2):
+            for k in range(n2):
+                s = 0.0
+                for l in range(3):
+                    for j in range(3):
+                        s += B[l, j] * A2qq[l, j, m, k]
+                K[n1 + m, n1 + k] += s
+    return K
 
 
 class RigidConnection(Part):
@@ -200,24 +247,15 @@ class RigidConnection(Part):
 
     def W_la_q(self, t, q, la):
         (r1, r1q, r1qq, A1, A1q, A1qq), (r2, r2q, r2qq, A2, A2q, A2qq) = self._eval(q, second=True)
-        n1, n = self._n1, len(q)
-        K = np.zeros((n, n))
-        lp, L = la[:3], _skew_adjoint(la[3:])
-        if r1qq is not None:
-            K[:n1, :n1] += np.einsum("i,imn->mn", lp, r1qq)
-        if r2qq is not None:
-            K[n1:, n1:] -= np.einsum("i,imn->mn", lp, r2qq)
-        # X = W A2^T A1; sum_ab L_ab X_ab = tr(L^T W A2^T A1)
-        LW = self.W.T @ L                                    # (LW)_jb = sum_a W_aj L_ab
-        # mixed: d/dq1 d/dq2: sum L_ab W_aj A2q_lj,n A1q_lb,m
-        K12 = np.einsum("jb,ljn,lbm->mn", LW, A2q, A1q)
-        K[:n1, n1:] += K12
-        K[n1:, :n1] += K12.T
-        if A1qq is not None:
-            K[:n1, :n1] += np.einsum("jb,lj,lbmn->mn", LW, A2, A1qq)
-        if A2qq is not None:
-            K[n1:, n1:] += np.einsum("jb,ljmn,lb->mn", LW, A2qq, A1)
+        c = lambda x, empty: empty if x is None else np.ascontiguousarray(x, dtype=np.float64)
+        K = _connection_hessian(np.ascontiguousarray(la, dtype=np.float64), self.W,
+                                c(r1qq, _NO_R_QQ), c(A1, None), c(A1q, None), c(A1qq, _NO_A_QQ),
+                                c(r2qq, _NO_R_QQ), c(A2, None), c(A2q, None), c(A2qq, _NO_A_QQ))
         return self._pat_qq[0], self._pat_qq[1], K.ravel()
+
+    def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0):
+        """-cK d(g_q^T la)/dq as one compiled block, and g_q (the default without the zero terms)."""
+        return [(*self.W_la_q(t, q, la), -cK)], self.g_q(t, q)
 
 
 class PrescribedCoordinates(Part):

@@ -74,6 +74,30 @@ def body_point(q, p):
     return r, r_q, A, A_q
 
 
+@nb.njit(cache=True, nogil=True)
+def body_point_second(q, p):
+    """:func:`body_point` with the second derivatives: r, r_q (3, 6), r_qq (3, 6, 6), A, A_q (3, 3, 6) and
+    A_qq (3, 3, 6, 6) (nonzero on the angles only: r_qq = A_qq p)."""
+    A, A_t, A_tt = _cardan(q[3], q[4], q[5])
+    r = q[0:3] + A @ p
+    r_q = np.zeros((3, 6))
+    A_q = np.zeros((3, 3, 6))
+    r_qq = np.zeros((3, 6, 6))
+    A_qq = np.zeros((3, 3, 6, 6))
+    for i in range(3):
+        r_q[i, i] = 1.0
+        for k in range(3):
+            for m in range(3):
+                A_q[i, k, 3 + m] = A_t[i, k, m]
+                for n in range(3):
+                    A_qq[i, k, 3 + m, 3 + n] = A_tt[i, k, m, n]
+        for m in range(3):
+            r_q[i, 3 + m] = A_t[i, 0, m] * p[0] + A_t[i, 1, m] * p[1] + A_t[i, 2, m] * p[2]
+            for n in range(3):
+                r_qq[i, 3 + m, 3 + n] = A_tt[i, 0, m, n] * p[0] + A_tt[i, 1, m, n] * p[1] + A_tt[i, 2, m, n] * p[2]
+    return r, r_q, r_qq, A, A_q, A_qq
+
+
 def cardan_matrix(theta: np.ndarray) -> np.ndarray:
     """A_IK(alpha, beta, gamma) = R_z(alpha) R_x(beta) R_y(gamma)."""
     return _cardan(float(theta[0]), float(theta[1]), float(theta[2]))[0]
@@ -151,6 +175,69 @@ def _residual(q, u, a, mass, Theta, gravity, load):
         R[i] = mass * (a[i] - load * gravity[i])
     R[3:] = H.T @ v
     return R
+
+
+@nb.njit(cache=True, nogil=True)
+def _newton_block(q, u, a, mass, Theta, cM, cK, cD):
+    """The bob's share of the Newton matrix in one call, (6, 6): ``cM M + cK (Mu_q - h_q) - cD h_u``
+    with M = diag(m I, H^T Theta H), Mu_q = d(H^T Theta H a_theta)/dtheta and h = -H^T v,
+    v = Theta H' theta' + omega x Theta omega (module docstring); the same formulas as the
+    methods M, Mu_q, h_q and h_u."""
+    H, H_t, H_tt = _H_compiled(q[4], q[5])
+    ut = u[3:6]
+    at = a[3:6]
+    om = H @ ut
+    Hdot = np.zeros((3, 3))
+    for k in range(3):
+        Hdot += H_t[:, :, k] * ut[k]
+    Tom = Theta @ om
+    v = Theta @ (Hdot @ ut)
+    v[0] += om[1] * Tom[2] - om[2] * Tom[1]
+    v[1] += om[2] * Tom[0] - om[0] * Tom[2]
+    v[2] += om[0] * Tom[1] - om[1] * Tom[0]
+    # C = d(om x Theta om)/d om = skew(om) Theta - skew(Theta om)
+    C = np.empty((3, 3))
+    for j in range(3):
+        C[0, j] = om[1] * Theta[2, j] - om[2] * Theta[1, j]
+        C[1, j] = om[2] * Theta[0, j] - om[0] * Theta[2, j]
+        C[2, j] = om[0] * Theta[1, j] - om[1] * Theta[0, j]
+    C[0, 1] += Tom[2]
+    C[0, 2] -= Tom[1]
+    C[1, 0] -= Tom[2]
+    C[1, 2] += Tom[0]
+    C[2, 0] += Tom[1]
+    C[2, 1] -= Tom[0]
+    TH = Theta @ H
+    THa = TH @ at
+    HTT = H.T @ Theta
+    out = np.zeros((6, 6))
+    for i in range(3):
+        out[i, i] = cM * mass
+    Mr = H.T @ TH
+    dHu = np.zeros((3, 3))                   # d(Hdot u)/du
+    for i in range(3):
+        for k in range(3):
+            s = Hdot[i, k]
+            for j in range(3):
+                s += H_t[i, j, k] * ut[j]
+            dHu[i, k] = s
+    Dhu = -(HTT @ dHu + H.T @ (C @ H))
+    for k in range(3):
+        Hk = np.ascontiguousarray(H_t[:, :, k])
+        Hka = Hk @ at
+        Hku = Hk @ ut
+        dHdu = np.zeros(3)                   # d(Hdot u)/dtheta_k
+        for i in range(3):
+            s = 0.0
+            for j in range(3):
+                for l in range(3):
+                    s += H_tt[i, j, l, k] * ut[l] * ut[j]
+            dHdu[i] = s
+        Dmu = Hk.T @ THa + HTT @ Hka
+        Dhq = -(Hk.T @ v + H.T @ (Theta @ dHdu + C @ Hku))
+        for i in range(3):
+            out[3 + i, 3 + k] = cM * Mr[i, k] + cK * (Dmu[i] - Dhq[i]) - cD * Dhu[i, k]
+    return out
 
 
 def skew(v):
@@ -251,6 +338,13 @@ class RigidBodyCardan(Part):
 
     def f_load(self, t, q):
         return np.concatenate((self.mass * self.gravity, np.zeros(3)))
+
+    def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0):
+        """``cM M + cK (Mu_q - h_q) - cD h_u`` as one compiled 6 x 6 block (f_load_q vanishes)."""
+        c = np.ascontiguousarray
+        A = _newton_block(c(q, dtype=np.float64), c(u, dtype=np.float64), c(a, dtype=np.float64), self.mass,
+                          self.Theta, float(cM), float(cK), float(cD))
+        return [(self._pat[0], self._pat[1], A.reshape(-1), 1.0)], None
 
     def residual(self, t, q, u, a, la, load: float = 1.0):
         """M a - h - load f_load in one compiled call (the Part default composes four functions)."""
