@@ -457,11 +457,38 @@ def residual_forces(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, nq, 
 
 
 
+# the compact constraint Jacobian of :func:`iteration_blocks`: per element and control-point pair (a, b)
+# the nonzeros of the rows g_(a,p), in the order of PAIRS, on d_i^b (i = j: 3 entries), or on d_i^b then
+# d_j^b (i < j: 6); GE_SLOTS[p] is where row p's start (27 in all)
+GE_SLOTS = np.array([0, 3, 6, 9, 15, 21], dtype=np.int64)
+GE_WIDTH = 27
+
+
+def compact_ortho_pattern(ne: int, nn: int) -> tuple[np.ndarray, np.ndarray]:
+    """Element-local (row, col) of the compact Ge entries (ne, nn, nn, 27): rows 6a + p, columns of
+    d_i^b / d_j^b in the element's 12 nn coordinates."""
+    r = np.zeros((nn, nn, GE_WIDTH), dtype=np.int64)
+    c = np.zeros((nn, nn, GE_WIDTH), dtype=np.int64)
+    for a in range(nn):
+        for b in range(nn):
+            for p, (i, j) in enumerate(PAIRS):
+                o = GE_SLOTS[p]
+                for x in range(3):
+                    r[a, b, o + x] = 6 * a + p
+                    c[a, b, o + x] = 12 * b + 3 + 3 * i + x
+                    if i != j:
+                        r[a, b, o + 3 + x] = 6 * a + p
+                        c[a, b, o + 3 + x] = 12 * b + 3 + 3 * j + x
+    return np.broadcast_to(r, (ne,) + r.shape), np.broadcast_to(c, (ne,) + c.shape)
+
+
 @nb.njit(cache=True, nogil=True)
-def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me, cM, cK, Ae, Ge):
-    """One pass for the beam's share of the Newton matrix, into ``Ae`` (ne, 12(p+1), 12(p+1)) and
-    ``Ge`` (ne, 6(p+1), 12(p+1)) (overwritten): ``Ae[e] = cM Me[e] + cK (Ke[e] - Ko[e])`` and the
-    constraint Jacobian blocks ``Ge[e]``.
+def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me, cM, cK, band, Ge):
+    """One pass for the beam's share of the Newton matrix, into ``band`` (nodes, 2p+1, 12, 12) and
+    ``Ge`` (ne, p+1, p+1, 27) (overwritten): the sum over elements of the element blocks
+    ``Ae[e] = cM Me[e] + cK (Ke[e] - Ko[e])``, as control-point blocks ``band[A, B - A + p]`` (each
+    matrix entry once: a third of the element blocks' entries at p = 3), and the constraint Jacobian
+    blocks' nonzeros (g_ij reads d_i and d_j only; layout :func:`compact_ortho_pattern`).
 
     Ke = d^2 E/dq^2 as :func:`stiffness` (eq. (2)), Ko = d(W la)/dq as :func:`ortho_forces_jacobian`
     and Ge as :func:`ortho_jacobian` (eq. (4), at the first ``n_ortho`` points of the table: the full
@@ -495,8 +522,9 @@ def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me,
     SK = np.zeros((3, nn, nn))       # sum of ck N_a dN_b (K_i: +(d_k a, d_j b), -(d_j a, d_k b))
     SL = np.zeros((nn, nn, 3, 3))    # sum of w N_b N_c Lambda_ij
     L = np.zeros((3, 3))
+    A = np.zeros((nd, nd))
+    band[:, :, :, :] = 0.0
     for e in range(ne):
-        A = Ae[e]
         A[:, :] = 0.0
         Ge[e] = 0.0
         S1[:, :, :] = 0.0
@@ -569,11 +597,17 @@ def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me,
                 for a in range(nn):
                     for b in range(nn):
                         c = wg * Ng[a] * Ng[b]
+                        Gab = Ge[e, a, b]
                         for p in range(6):
                             i, j = PAIRS[p, 0], PAIRS[p, 1]
-                            for x in range(3):
-                                Ge[e, 6 * a + p, 12 * b + 3 + 3 * i + x] += c * d[j, x]
-                                Ge[e, 6 * a + p, 12 * b + 3 + 3 * j + x] += c * d[i, x]
+                            o = GE_SLOTS[p]
+                            if i == j:
+                                for x in range(3):
+                                    Gab[o + x] += 2.0 * c * d[i, x]
+                            else:
+                                for x in range(3):
+                                    Gab[o + x] += c * d[j, x]
+                                    Gab[o + 3 + x] += c * d[i, x]
                         for i in range(3):
                             for j in range(3):
                                 SL[a, b, i, j] += c * L[i, j]
@@ -623,3 +657,10 @@ def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me,
         for m in range(nd):
             for n in range(m + 1, nd):
                 A[n, m] = A[m, n]
+        for a in range(nn):
+            na = dofs[12 * a] // 12
+            for b in range(nn):
+                blk = band[na, dofs[12 * b] // 12 - na + nn - 1]
+                for x in range(12):
+                    for y in range(12):
+                        blk[x, y] += A[12 * a + x, 12 * b + y]

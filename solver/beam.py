@@ -240,15 +240,30 @@ class DirectorBeam(Part):
 
     def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0):
         """The Newton matrix's beam share in one compiled pass (:func:`solver._beam_kernels.iteration_blocks`):
-        the single element-block term ``cM M + cK (K - d(W la)/dq)`` and g_q, in buffers the next call
-        overwrites (the beam's h_u and f_load_q vanish, its Mu_q too: M is constant)."""
+        the single term ``cM M + cK (K - d(W la)/dq)`` as control-point blocks and g_q's nonzeros
+        (without the structural zeros of g_q's element blocks: g never reads r), in buffers the next
+        call overwrites (the beam's h_u and f_load_q vanish, its Mu_q too: M is constant)."""
         if self._iter_buffers is None:
             ne, nd = self.eldof.shape
-            self._iter_buffers = (np.empty((ne, nd, nd)), np.empty((ne, nd // 2, nd)))
-        Ae, Ge = self._iter_buffers
+            p = self.mesh.degree
+            self._iter_buffers = (np.empty((self.nnodes, 2 * p + 1, 12, 12)), np.empty((ne, p + 1, p + 1, kern.GE_WIDTH)))
+            # control-point blocks (A, B), |A - B| <= p; outside the beam's ends the blocks stay zero and
+            # are pointed at (A, A), an entry that exists, so the pattern is the element blocks' own
+            A = np.arange(self.nnodes)[:, None, None, None]
+            B = A + np.arange(-p, p + 1)[None, :, None, None]
+            B = np.where((B < 0) | (B >= self.nnodes), A, B)
+            x = np.arange(12)
+            rows = np.broadcast_to(12 * A + x[None, None, :, None], self._iter_buffers[0].shape)
+            cols = np.broadcast_to(12 * B + x[None, None, None, :], self._iter_buffers[0].shape)
+            self._pat_band = (np.ascontiguousarray(rows).ravel(), np.ascontiguousarray(cols).ravel())
+            r, c = kern.compact_ortho_pattern(ne, p + 1)
+            e = np.arange(ne)[:, None, None, None]
+            self._pat_g_compact = (np.ascontiguousarray(self.ella[e, r]).ravel(),
+                                   np.ascontiguousarray(self.eldof[e, c]).ravel())
+        band, Ge = self._iter_buffers
         kern.iteration_blocks(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof, *self._energy_rule,
-                              self._n_ortho, self.mass_matrix_elements, float(cM), float(cK), Ae, Ge)
-        return [(self._pat_qq[0], self._pat_qq[1], Ae.reshape(-1), 1.0)], (self._pat_g[0], self._pat_g[1], Ge.reshape(-1))
+                              self._n_ortho, self.mass_matrix_elements, float(cM), float(cK), band, Ge)
+        return [(*self._pat_band, band.reshape(-1), 1.0)], (*self._pat_g_compact, Ge.reshape(-1))
 
     def strain_energy(self, q) -> float:
         return self._internal(q)[1]
