@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .linalg import BandLU, band_ordering, bandwidths
+from .linalg import BandLU, band_ordering, bandwidths, refinement_check
 
 # LLVM may reorder sums and contract to FMA, but must keep NaN and inf (no 'nnan'/'ninf'): an exactly
 # zero pivot is tested exactly, and a NaN in J reaches the solution.
@@ -853,12 +853,10 @@ class BlockTriLU:
         """One refinement step on the first float32 solve: keep float32 if its correction is within
         ``single_tolerance`` (weighted max norm), else factor J again in double precision."""
         self._check = False
-        dx = self._solve_factored(b - self._J @ x)
-        w = 1.0 if self.weights is None else self.weights
-        scale, err = np.abs(w * x).max(), np.abs(w * dx).max()
-        self._single_error = float(err / scale) if scale > 0 else (0.0 if err == 0 else np.inf)
-        if self._single_error <= self.single_tolerance:          # (False for NaN)
-            return x + dx
+        refined, self._single_error = refinement_check(x, b, self._J, self._solve_factored, self.weights,
+                                                       self.single_tolerance)
+        if refined is not None:
+            return refined
         self._single = False
         self._factor_in(np.float64, self._J)
         return self._solve_factored(b)

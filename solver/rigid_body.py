@@ -140,17 +140,27 @@ def _H_compiled(b, g):
     return H, H_t, H_tt
 
 
-@nb.njit(cache=True)
-def _gyroscopic(b, g, ut, Theta):
-    """-H^T (Theta H' theta' + omega x Theta omega): the rotational part of h (module docstring)."""
-    H, H_t, _ = _H_compiled(b, g)
+@nb.njit(cache=True, nogil=True)
+def _gyro_terms(H, H_t, ut, Theta):
+    """(omega, H', Theta omega, v) with omega = H theta', H' = dH/dt and
+    v = Theta H' theta' + omega x Theta omega, the vector of h = -H^T v (module docstring)."""
     om = H @ ut
     Hdot = np.zeros((3, 3))
     for k in range(3):
         Hdot += H_t[:, :, k] * ut[k]
     Tom = Theta @ om
-    v = Theta @ (Hdot @ ut) + np.array([om[1] * Tom[2] - om[2] * Tom[1], om[2] * Tom[0] - om[0] * Tom[2],
-                                        om[0] * Tom[1] - om[1] * Tom[0]])
+    v = Theta @ (Hdot @ ut)
+    v[0] += om[1] * Tom[2] - om[2] * Tom[1]
+    v[1] += om[2] * Tom[0] - om[0] * Tom[2]
+    v[2] += om[0] * Tom[1] - om[1] * Tom[0]
+    return om, Hdot, Tom, v
+
+
+@nb.njit(cache=True)
+def _gyroscopic(b, g, ut, Theta):
+    """-H^T (Theta H' theta' + omega x Theta omega): the rotational part of h (module docstring)."""
+    H, H_t, _ = _H_compiled(b, g)
+    v = _gyro_terms(H, H_t, ut, Theta)[3]
     out = np.zeros(6)
     out[3:] = -(H.T @ v)
     return out
@@ -161,15 +171,7 @@ def _residual(q, u, a, mass, Theta, gravity, load):
     """M a - h - load f_load in one call: (m (a_r - load g), H^T (Theta (H a_theta + H' theta')
     + omega x Theta omega)) (module docstring)."""
     H, H_t, _ = _H_compiled(q[4], q[5])
-    ut = u[3:6]
-    om = H @ ut
-    Hdot = np.zeros((3, 3))
-    for k in range(3):
-        Hdot += H_t[:, :, k] * ut[k]
-    Tom = Theta @ om
-    v = Theta @ (H @ a[3:6] + Hdot @ ut) + np.array([om[1] * Tom[2] - om[2] * Tom[1],
-                                                      om[2] * Tom[0] - om[0] * Tom[2],
-                                                      om[0] * Tom[1] - om[1] * Tom[0]])
+    v = Theta @ (H @ a[3:6]) + _gyro_terms(H, H_t, u[3:6], Theta)[3]
     R = np.empty(6)
     for i in range(3):
         R[i] = mass * (a[i] - load * gravity[i])
@@ -186,15 +188,7 @@ def _newton_block(q, u, a, mass, Theta, cM, cK, cD):
     H, H_t, H_tt = _H_compiled(q[4], q[5])
     ut = u[3:6]
     at = a[3:6]
-    om = H @ ut
-    Hdot = np.zeros((3, 3))
-    for k in range(3):
-        Hdot += H_t[:, :, k] * ut[k]
-    Tom = Theta @ om
-    v = Theta @ (Hdot @ ut)
-    v[0] += om[1] * Tom[2] - om[2] * Tom[1]
-    v[1] += om[2] * Tom[0] - om[0] * Tom[2]
-    v[2] += om[0] * Tom[1] - om[1] * Tom[0]
+    om, Hdot, Tom, v = _gyro_terms(H, H_t, ut, Theta)
     # C = d(om x Theta om)/d om = skew(om) Theta - skew(Theta om)
     C = np.empty((3, 3))
     for j in range(3):
