@@ -17,6 +17,7 @@ import numpy as np
 from .beam import CrossSection, DirectorBeam
 from .bob import eccentricity_for_inertia, mass_properties
 from .bspline import Mesh
+from .cache import Cache
 from .joints import BeamNodeFrame, BodyFrame, FixedFrame, PrescribedCoordinates, RigidConnection
 from .params import Parameters
 from .reference import FitReport, fit_reference, helix
@@ -35,7 +36,7 @@ class Pendulum:
         sp_, bob_p = p.spring, p.bob
         self.gvec = np.array([0.0, 0.0, -p.environment.gravity])
         self.mesh = Mesh(p.discretization.elements, p.discretization.degree)
-        self.Q0, self.fit = fit_reference(self.mesh, helix(sp_.coil_radius, sp_.coils, sp_.height))
+        self.Q0, self.fit = self._reference(Cache.default())
         self.section = CrossSection.circular(sp_.wire_diameter, sp_.youngs_modulus, sp_.shear_modulus, sp_.density)
         self.beam = DirectorBeam(self.mesh, self.section, self.Q0, gravity=self.gvec,
                                  stabilization=p.discretization.stabilization)
@@ -55,6 +56,18 @@ class Pendulum:
         self.force_scale = (mp.mass + self.beam.mass) * max(p.environment.gravity, 1.0)
         self.length_scale = sp_.coil_radius
 
+    def _reference(self, cache: Cache) -> tuple[np.ndarray, FitReport]:
+        """The least-squares fit of the reference helix (:func:`solver.reference.fit_reference`),
+        kept in ``cache`` under the spring's and the mesh's parameters."""
+        sp_, key = self.params.spring, (self.params.spring, self.params.discretization)
+        hit = cache.load("reference", key)
+        if hit is not None and hit["Q0"].shape == (self.mesh.nbasis, 12):
+            return hit["Q0"], FitReport(*(float(v) for v in hit["fit"][:3]), int(hit["fit"][3]))
+        Q0, fit = fit_reference(self.mesh, helix(sp_.coil_radius, sp_.coils, sp_.height))
+        cache.save("reference", key, Q0=Q0, fit=np.array([fit.centreline_error, fit.director_error,
+                                                          fit.constraint_residual, fit.projection_iterations]))
+        return Q0, fit
+
     # -- helpers ---------------------------------------------------------------------------------
     def solver(self, system: System | None = None, **kw) -> StaticSolver:
         return StaticSolver(system or self.system, self.force_scale, self.length_scale, **kw)
@@ -65,8 +78,16 @@ class Pendulum:
         return System(self.parts + [pres]), pres
 
     # -- static states -------------------------------------------------------------------------
-    def static_equilibrium(self) -> StaticState:
-        """Load stepping from the unloaded helix to full gravity."""
+    def static_equilibrium(self, cache: Cache | None = None) -> StaticState:
+        """Load stepping from the unloaded helix to full gravity; kept in ``cache`` (by default
+        :meth:`solver.cache.Cache.default`) under :func:`statics_key`."""
+        cache = Cache.default() if cache is None else cache
+        key = statics_key(self.params)
+        hit = cache.load("equilibrium", key)
+        if hit is not None and hit["q"].shape == (self.system.nq,) and hit["la"].shape == (self.system.nla,):
+            return StaticState(hit["q"], hit["la"], int(hit["iterations"]), float(hit["force_residual"]),
+                               float(hit["constraint_residual"]), int(hit["load_steps"]),
+                               [tuple(h) for h in hit["history"]])
         s = self.system
         solver = self.solver()
 
@@ -74,9 +95,13 @@ class Pendulum:
             s.load = load
 
         try:
-            return solver.continuation(s.q0, np.zeros(s.nla), apply)
+            eq = solver.continuation(s.q0, np.zeros(s.nla), apply)
         finally:
             s.load = 1.0
+        cache.save("equilibrium", key, q=eq.q, la=eq.la, iterations=eq.iterations, force_residual=eq.force_residual,
+                   constraint_residual=eq.constraint_residual, load_steps=eq.load_steps,
+                   history=np.array(eq.history, dtype=float).reshape(-1, 2))
+        return eq
 
     def prescribed_state(self, eq: StaticState, dz: float, dalpha: float) -> tuple[StaticState, System]:
         """Equilibrium with the bob moved by dz (up positive) and turned by dalpha from ``eq``.
@@ -96,14 +121,23 @@ class Pendulum:
         return state, system
 
 
-def tangent_stiffness(model: Pendulum, eq: StaticState, hz: float = 1e-4, ha: float = 1e-3) -> np.ndarray:
-    """[[d2V/dz2, d2V/dz da], [., d2V/da2]] at ``eq`` by central differences of the holding forces."""
+def tangent_stiffness(model: Pendulum, eq: StaticState, hz: float = 1e-4, ha: float = 1e-3,
+                      cache: Cache | None = None) -> np.ndarray:
+    """[[d2V/dz2, d2V/dz da], [., d2V/da2]] at ``eq`` by central differences of the holding forces
+    (four static solves), kept in ``cache`` (by default :meth:`solver.cache.Cache.default`)."""
+    cache = Cache.default() if cache is None else cache
+    key = (statics_key(model.params), eq.q.tobytes(), hz, ha)
+    hit = cache.load("tangent", key)
+    if hit is not None and hit["K"].shape == (2, 2):
+        return hit["K"]
     cols = []
     for dz, da, h in ((hz, 0.0, hz), (0.0, ha, ha)):
         plus, _ = model.prescribed_state(eq, dz, da)
         minus, _ = model.prescribed_state(eq, -dz, -da)
         cols.append((plus.la[-2:] - minus.la[-2:]) / (2 * h))
-    return np.column_stack(cols)
+    K = np.column_stack(cols)
+    cache.save("tangent", key, K=K)
+    return K
 
 
 def statics_key(params: Parameters) -> tuple:

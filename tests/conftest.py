@@ -1,4 +1,10 @@
+import os
+
 import pytest
+
+# every test solves what it checks: the disk cache of static solutions (solver.cache) is off, also
+# for the commands the tests start (tests/test_cache.py tests the cache itself)
+os.environ["WILBERVIZ_CACHE_DIR"] = "off"
 
 from solver.params import Parameters
 from solver.pendulum import model_card

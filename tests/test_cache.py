@@ -1,0 +1,50 @@
+"""The disk cache of static solutions: what it returns is what was solved, a changed parameter or
+a changed source file misses it, and a cache that cannot be written is no error."""
+
+import numpy as np
+import pytest
+
+import solver.cache as cache_mod
+from solver.cache import Cache
+from solver.params import Parameters
+from solver.pendulum import Pendulum, tangent_stiffness
+from solver.statics import StaticSolver
+
+
+def test_store_load_and_misses(tmp_path, monkeypatch):
+    c = Cache(tmp_path)
+    assert c.load("x", (1, 2)) is None
+    c.save("x", (1, 2), a=np.arange(4.0))
+    assert np.array_equal(c.load("x", (1, 2))["a"], np.arange(4.0))
+    assert c.load("x", (1, 3)) is None and c.load("y", (1, 2)) is None
+    # another source of the solver package: another key
+    monkeypatch.setattr(cache_mod, "source_fingerprint", lambda: "changed")
+    assert c.load("x", (1, 2)) is None
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    Cache(blocked / "sub").save("x", 1, a=np.zeros(1))        # a file where the folder should be
+    assert Cache(None).load("x", (1, 2)) is None
+    monkeypatch.setenv("WILBERVIZ_CACHE_DIR", "off")
+    assert Cache.default().directory is None
+
+
+def test_equilibrium_and_stiffness_from_the_cache_are_the_solved_ones(tmp_path, monkeypatch):
+    c = Cache(tmp_path)
+    model = Pendulum(Parameters().with_values(discretization={"elements": 100}))
+    eq = model.static_equilibrium(cache=c)
+    K = tangent_stiffness(model, eq, cache=c)
+
+    def no_solve(*args, **kw):
+        raise AssertionError("solved again instead of loading the cache")
+
+    monkeypatch.setattr(StaticSolver, "continuation", no_solve)
+    again = model.static_equilibrium(cache=c)
+    assert np.array_equal(again.q, eq.q) and np.array_equal(again.la, eq.la)
+    assert (again.iterations, again.load_steps) == (eq.iterations, eq.load_steps)
+    assert np.array_equal(tangent_stiffness(model, again, cache=c), K)
+    # the eccentricity changes the inertia only: the same entry; gravity changes the equilibrium
+    other_e = Pendulum(Parameters().with_values(discretization={"elements": 100}, bob={"eccentricity": 0.02}))
+    assert np.array_equal(other_e.static_equilibrium(cache=c).q, eq.q)
+    weaker = Pendulum(Parameters().with_values(discretization={"elements": 100}, environment={"gravity": 9.0}))
+    with pytest.raises(AssertionError, match="solved again"):
+        weaker.static_equilibrium(cache=c)
