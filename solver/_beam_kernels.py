@@ -96,6 +96,67 @@ def _strain_gradients(rp, d, dp, J, cyc):
     return dS
 
 
+@nb.njit(cache=True, inline="always")
+def _elastic_point(rp, d, dp, kG, kK, Gam0, Kap0, Jg, wg, pg):
+    """At one Gauss point: pg[v, x] = d(W J)/d(point variable v) (v = 0: r', 1..3: d_i, 4..6: d_i',
+    eq. (2)) with n_i = kG_i (Gamma_i - Gamma0_i), m_i = kK_i (K_i - K0_i); returns wg J W."""
+    pg[:, :] = 0.0
+    E = 0.0
+    for i in range(3):
+        if kG[i] != 0.0:
+            Gi = (rp[0] * d[i, 0] + rp[1] * d[i, 1] + rp[2] * d[i, 2]) / Jg - Gam0[i]
+            n = kG[i] * Gi
+            E += 0.5 * wg * Jg * n * Gi
+            for x in range(3):
+                pg[0, x] += n * d[i, x]
+                pg[1 + i, x] += n * rp[x]
+        if kK[i] != 0.0:
+            j, kk = _CYC[i, 1], _CYC[i, 2]
+            s = 0.0
+            for x in range(3):
+                s += d[kk, x] * dp[j, x] - d[j, x] * dp[kk, x]
+            Ki = 0.5 * s / Jg - Kap0[i]
+            m = kK[i] * Ki
+            E += 0.5 * wg * Jg * m * Ki
+            hm = 0.5 * m
+            for x in range(3):
+                pg[1 + kk, x] += hm * dp[j, x]
+                pg[4 + j, x] += hm * d[kk, x]
+                pg[1 + j, x] -= hm * dp[kk, x]
+                pg[4 + kk, x] -= hm * d[j, x]
+    return E
+
+
+@nb.njit(cache=True, inline="always")
+def _scatter_point(fe, pg, Ng, dNg, wg, nn):
+    """fe -= wg (dN_a pg[r'] ; N_a pg[d_i] + dN_a pg[d_i']) for the element's control points a."""
+    for a in range(nn):
+        o = 12 * a
+        for x in range(3):
+            fe[o + x] -= wg * dNg[a] * pg[0, x]
+            for i in range(3):
+                fe[o + 3 + 3 * i + x] -= wg * (Ng[a] * pg[1 + i, x] + dNg[a] * pg[4 + i, x])
+
+
+@nb.njit(cache=True, nogil=True)
+def strain_energy(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK):
+    """E = int W J dxi (paper eq. (2)) alone: the energy read-out after a step, without forces."""
+    ne, ng, nn = N.shape
+    E = 0.0
+    rp = np.zeros(3)
+    d = np.zeros((3, 3))
+    dp = np.zeros((3, 3))
+    pg = np.zeros((7, 3))
+    for e in range(ne):
+        for g in range(ng):
+            wg = w[e, g]
+            if wg == 0.0:
+                continue
+            _fill_point_fields(q, eldof[e], N[e, g], dN[e, g], nn, rp, d, dp)
+            E += _elastic_point(rp, d, dp, kG[e, g], kK[e, g], Gam0[e, g], Kap0[e, g], J[e, g], wg, pg)
+    return E
+
+
 @nb.njit(cache=True, nogil=True)
 def internal_forces(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, nq):
     """f_int = -dE/dq with E = int W J dxi (paper eq. (2)), and the strain energy E.
@@ -120,35 +181,8 @@ def internal_forces(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, nq):
             Ng, dNg = N[e, g], dN[e, g]
             Jg = J[e, g]
             _fill_point_fields(q, eldof[e], Ng, dNg, nn, rp, d, dp)
-            pg[:, :] = 0.0
-            for i in range(3):
-                if kG[e, g, i] != 0.0:
-                    Gi = (rp[0] * d[i, 0] + rp[1] * d[i, 1] + rp[2] * d[i, 2]) / Jg - Gam0[e, g, i]
-                    n = kG[e, g, i] * Gi
-                    E += 0.5 * wg * Jg * n * Gi
-                    for x in range(3):
-                        pg[0, x] += n * d[i, x]
-                        pg[1 + i, x] += n * rp[x]
-                if kK[e, g, i] != 0.0:
-                    j, kk = _CYC[i, 1], _CYC[i, 2]
-                    s = 0.0
-                    for x in range(3):
-                        s += d[kk, x] * dp[j, x] - d[j, x] * dp[kk, x]
-                    Ki = 0.5 * s / Jg - Kap0[e, g, i]
-                    m = kK[e, g, i] * Ki
-                    E += 0.5 * wg * Jg * m * Ki
-                    hm = 0.5 * m
-                    for x in range(3):
-                        pg[1 + kk, x] += hm * dp[j, x]
-                        pg[4 + j, x] += hm * d[kk, x]
-                        pg[1 + j, x] -= hm * dp[kk, x]
-                        pg[4 + kk, x] -= hm * d[j, x]
-            for a in range(nn):
-                o = 12 * a
-                for x in range(3):
-                    fe[o + x] -= wg * dNg[a] * pg[0, x]
-                    for i in range(3):
-                        fe[o + 3 + 3 * i + x] -= wg * (Ng[a] * pg[1 + i, x] + dNg[a] * pg[4 + i, x])
+            E += _elastic_point(rp, d, dp, kG[e, g], kK[e, g], Gam0[e, g], Kap0[e, g], Jg, wg, pg)
+            _scatter_point(fe, pg, Ng, dNg, wg, nn)
         for mm in range(12 * nn):
             f[eldof[e, mm]] += fe[mm]
     return f, E
@@ -217,15 +251,16 @@ def ortho_constraints(q, eldof, N, w, nla):
     """g[6A + p] = int N_A (d_i . d_j - delta_ij) dxi for the pairs p = (i, j) (paper eq. (4))."""
     ne, ng, nn = N.shape
     g = np.zeros(nla)
+    d = np.zeros((3, 3))
     for e in range(ne):
-        qe = q[eldof[e]]
         for gp in range(ng):
             Ng = N[e, gp]
-            d = np.zeros((3, 3))
+            d[:, :] = 0.0
             for a in range(nn):
+                o = eldof[e, 12 * a]
                 for i in range(3):
                     for x in range(3):
-                        d[i, x] += Ng[a] * qe[12 * a + 3 + 3 * i + x]
+                        d[i, x] += Ng[a] * q[o + 3 + 3 * i + x]
             for p in range(6):
                 i, j = PAIRS[p, 0], PAIRS[p, 1]
                 v = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2] - (1.0 if i == j else 0.0)
@@ -404,29 +439,7 @@ def residual_forces(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, nq, 
             Ng, dNg = N[e, g], dN[e, g]
             Jg = J[e, g]
             _fill_point_fields(q, dofs, Ng, dNg, nn, rp, d, dp)
-            pg[:, :] = 0.0
-            for i in range(3):
-                if kG[e, g, i] != 0.0:
-                    Gi = (rp[0] * d[i, 0] + rp[1] * d[i, 1] + rp[2] * d[i, 2]) / Jg - Gam0[e, g, i]
-                    n = kG[e, g, i] * Gi
-                    E += 0.5 * wg * Jg * n * Gi
-                    for x in range(3):
-                        pg[0, x] += n * d[i, x]
-                        pg[1 + i, x] += n * rp[x]
-                if kK[e, g, i] != 0.0:
-                    j, kk = _CYC[i, 1], _CYC[i, 2]
-                    s = 0.0
-                    for x in range(3):
-                        s += d[kk, x] * dp[j, x] - d[j, x] * dp[kk, x]
-                    Ki = 0.5 * s / Jg - Kap0[e, g, i]
-                    m = kK[e, g, i] * Ki
-                    E += 0.5 * wg * Jg * m * Ki
-                    hm = 0.5 * m
-                    for x in range(3):
-                        pg[1 + kk, x] += hm * dp[j, x]
-                        pg[4 + j, x] += hm * d[kk, x]
-                        pg[1 + j, x] -= hm * dp[kk, x]
-                        pg[4 + kk, x] -= hm * d[j, x]
+            E += _elastic_point(rp, d, dp, kG[e, g], kK[e, g], Gam0[e, g], Kap0[e, g], Jg, wg, pg)
             if g < n_ortho:
                 # eq. (4): g_(A,p) += w N_A (d_i.d_j - delta_ij); W la on d_i: -w N_b sum_j L_ij d_j
                 L[:, :] = 0.0
@@ -445,12 +458,7 @@ def residual_forces(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, nq, 
                 for i in range(3):
                     for x in range(3):
                         pg[1 + i, x] -= L[i, 0] * d[0, x] + L[i, 1] * d[1, x] + L[i, 2] * d[2, x]
-            for a in range(nn):
-                o = 12 * a
-                for x in range(3):
-                    fe[o + x] -= wg * dNg[a] * pg[0, x]
-                    for i in range(3):
-                        fe[o + 3 + 3 * i + x] -= wg * (Ng[a] * pg[1 + i, x] + dNg[a] * pg[4 + i, x])
+            _scatter_point(fe, pg, Ng, dNg, wg, nn)
         for mm in range(12 * nn):
             f[dofs[mm]] += fe[mm]
     return f, gv, E

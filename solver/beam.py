@@ -266,7 +266,10 @@ class DirectorBeam(Part):
         return [(*self._pat_band, band.reshape(-1), 1.0)], (*self._pat_g_compact, Ge.reshape(-1))
 
     def strain_energy(self, q) -> float:
-        return self._internal(q)[1]
+        cache = self._cache_internal
+        if cache is not None and np.array_equal(cache[0], q):
+            return cache[1][1]
+        return kern.strain_energy(np.ascontiguousarray(q), self.eldof, *self._energy_rule)
 
     def energies(self, t, q, u):
         E_kin = 0.5 * u @ (self._M_csr @ u)
