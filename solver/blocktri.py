@@ -42,8 +42,8 @@ _PAD = 8         # stored rows are padded with zeros to a multiple of this (whol
 
 def _symmetric_graph(pattern: sp.spmatrix) -> sp.csr_matrix:
     """The pattern of A + A^T without its diagonal, as a CSR matrix of ones."""
-    A = sp.csr_matrix(pattern, dtype=np.int8, copy=True)
-    A.data[:] = 1
+    P = sp.csr_matrix(pattern)
+    A = sp.csr_matrix((np.ones(P.nnz, np.int8), P.indices, P.indptr), shape=P.shape)   # (values not cast)
     A = (A + A.T).tocoo()
     off = A.row != A.col
     return sp.csr_matrix((np.ones(int(off.sum()), np.int8), (A.row[off], A.col[off])), shape=A.shape)
