@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .linalg import BandLU, band_ordering, bandwidths, refinement_check
+from .linalg import BandLU, band_ordering, bandwidths, refinement_check, single_threaded_blas
 
 # LLVM may reorder sums and contract to FMA, but must keep NaN and inf (no 'nnan'/'ninf'): an exactly
 # zero pivot is tested exactly, and a NaN in J reaches the solution.
@@ -689,6 +689,7 @@ class BlockTriLU:
     max_flop_ratio = 2.0     # more dense multiply-adds than this times the band LU's: the pattern goes to BandLU
 
     def __init__(self, weights: np.ndarray | None = None, single_tolerance: float = 0.05):
+        single_threaded_blas()         # as BandLU: a second BLAS thread spins on the app's GUI core
         self.weights = weights
         self.single_tolerance = single_tolerance
         self._indptr = self._indices = None
