@@ -159,32 +159,13 @@ def strain_energy(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK):
 
 @nb.njit(cache=True, nogil=True)
 def internal_forces(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, nq):
-    """f_int = -dE/dq with E = int W J dxi (paper eq. (2)), and the strain energy E.
+    """f_int = -dE/dq with E = int W J dxi (paper eq. (2)), and the strain energy E: the elastic part
+    of :func:`residual_forces` (no constraint terms).
 
     With n_i = kG_i (Gamma_i - Gamma0_i) and m_i = kK_i (K_i - K0_i), the point gradient of J W is
     d/dr' = n_i d_i, d/dd_i = n_i r' + 1/2 m_l (...), d/dd_i' = 1/2 m_l (...) as in eq. (2).
     """
-    ne, ng, nn = N.shape
-    f = np.zeros(nq)
-    E = 0.0
-    rp = np.zeros(3)
-    d = np.zeros((3, 3))
-    dp = np.zeros((3, 3))
-    pg = np.zeros((7, 3))
-    fe = np.zeros(12 * nn)
-    for e in range(ne):
-        fe[:] = 0.0
-        for g in range(ng):
-            wg = w[e, g]
-            if wg == 0.0:
-                continue
-            Ng, dNg = N[e, g], dN[e, g]
-            Jg = J[e, g]
-            _fill_point_fields(q, eldof[e], Ng, dNg, nn, rp, d, dp)
-            E += _elastic_point(rp, d, dp, kG[e, g], kK[e, g], Gam0[e, g], Kap0[e, g], Jg, wg, pg)
-            _scatter_point(fe, pg, Ng, dNg, wg, nn)
-        for mm in range(12 * nn):
-            f[eldof[e, mm]] += fe[mm]
+    f, _, E = residual_forces(q, np.zeros(0), eldof, N, dN, w, J, Gam0, Kap0, kG, kK, 0, nq, 0)
     return f, E
 
 

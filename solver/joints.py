@@ -158,24 +158,23 @@ def _connection_hessian(la, W, r1qq, A1, A1q, A1qq, r2qq, A2, A2q, A2qq):
             K[m, n1 + k] += s
             K[n1 + k, m] += s
     if A1qq.shape[2] == n1 and n1 > 0:
-        B = A2 @ LW                          # B[l, b] = sum_j A2_lj LW_jb
-        for m in range(n1):
-            for k in range(n1):
-                s = 0.0
-                for l in range(3):
-                    for b in range(3):
-                        s += B[l, b] * A1qq[l, b, m, k]
-                K[m, k] += s
+        _add_second_derivatives(K, A2 @ LW, A1qq, 0)        # (A2 LW)[l, b] = sum_j A2_lj LW_jb
     if A2qq.shape[2] == n2 and n2 > 0:
-        B = A1 @ LW.T                        # B[l, j] = sum_b A1_lb LW_jb
-        for m in range(n2):
-            for k in range(n2):
-                s = 0.0
-                for l in range(3):
-                    for j in range(3):
-                        s += B[l, j] * A2qq[l, j, m, k]
-                K[n1 + m, n1 + k] += s
+        _add_second_derivatives(K, A1 @ LW.T, A2qq, n1)     # (A1 LW^T)[l, j] = sum_b A1_lb LW_jb
     return K
+
+
+@nb.njit(cache=True, nogil=True)
+def _add_second_derivatives(K, B, Aqq, off):
+    """K[off + m, off + k] += sum_lb B[l, b] Aqq[l, b, m, k]: a frame's second derivatives weighted."""
+    n = Aqq.shape[2]
+    for m in range(n):
+        for k in range(n):
+            s = 0.0
+            for l in range(3):
+                for b in range(3):
+                    s += B[l, b] * Aqq[l, b, m, k]
+            K[off + m, off + k] += s
 
 
 class RigidConnection(Part):
