@@ -204,15 +204,17 @@ def collect(run: Run, progress: Callable[[float, int], None] | None = None,
     n = settings.steps
     rows = np.zeros((n + 1, len(STEP_COLUMNS)))
     resid = np.zeros(n + 1)
-    fsteps, fspring = [], []
+    nb = run.model.beam.nnodes
+    spring = np.empty((n // settings.frame_every + 1, nb, 12))     # (filled in place: no list to copy)
+    fsteps = []
     k = -1
     error = None
     try:
         for k, (row, res, frame) in enumerate(run.frames(stop=stop)):
             rows[k], resid[k] = row, res
             if frame is not None:
+                spring[len(fsteps)] = frame.spring
                 fsteps.append(frame.step)
-                fspring.append(frame.spring)
                 if on_frame is not None:
                     on_frame(frame)
                 if progress is not None:
@@ -222,9 +224,8 @@ def collect(run: Run, progress: Callable[[float, int], None] | None = None,
     if error is None and stop is not None and stop() and k < n:
         error = KeyboardInterrupt()
     st = run.integrator.stats
-    nb = run.model.beam.nnodes
     traj = Trajectory(settings, rows[:k + 1], resid[:k + 1], np.array(fsteps, dtype=int),
-                      np.array(fspring).reshape(-1, nb, 12), run.z_equilibrium, time.perf_counter() - t0,
+                      spring[:len(fsteps)], run.z_equilibrium, time.perf_counter() - t0,
                       dict(steps=st.steps, newton_iterations=st.iterations, factorizations=st.factorizations,
                            substeps=st.substeps, rejected=st.rejected))
     return traj, error
