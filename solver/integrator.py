@@ -274,7 +274,6 @@ class GeneralizedAlpha:
         self.single_precision_solves = single_precision_solves   # see solver.linalg (never in a retried step)
         self._retrying = False
         self._last_iterations = self._factored_at = 0
-        self._depth = 0
         self._half = None
         self._corotate = hasattr(dae, "corotation")
         self._coord_scale = np.where(lengths, 1.0, length_scale)
@@ -393,11 +392,11 @@ class GeneralizedAlpha:
         finer level (down to dt / 2**max_halvings, where a failure raises :class:`StepError` naming the
         caller's step). After ``coarsen_after`` accepted substeps in a row the level goes up again
         where the grid allows it; if the first substep at the coarser level fails too, the next try
-        waits twice as long (up to 64 times). An estimate that does not fall by half when the step is halved does not
-        measure a truncation error (a high-frequency vibration of the spring that the finer step
-        resolves instead of damping it): the estimate is then ignored for ``distrust_time`` of
-        simulated time, in which only failed Newton iterations split steps. The states returned
-        always lie on the dt grid."""
+        waits twice as long (up to 64 times). An estimate that does not fall by half when the step
+        is halved does not measure a truncation error (a high-frequency vibration of the spring
+        that the finer step resolves instead of damping it): the estimate is then ignored for
+        ``distrust_time`` of simulated time, in which only failed Newton iterations split steps.
+        The states returned always lie on the dt grid."""
         full = 1 << self.max_halvings            # the step in units of the finest substep
         pos, level, t_goal = 0, self._level, s.t + self.dt
         while pos < full:
@@ -456,7 +455,6 @@ class GeneralizedAlpha:
             h._set_step(self.dt / 2)
             h._lu = h._half = h._band = None
             h._prev = None
-            h._depth = self._depth + 1
             h.stats = self.stats
             self._half = h
         return self._half
