@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .linalg import BandLU, band_ordering, bandwidths, refinement_check, single_threaded_blas
+from .linalg import BandLU, band_ordering, bandwidths, checked_first_solve, single_threaded_blas
 
 # LLVM may reorder sums and contract to FMA, but must keep NaN and inf (no 'nnan'/'ninf'): an exactly
 # zero pivot is tested exactly, and a NaN in J reaches the solution.
@@ -854,10 +854,7 @@ class BlockTriLU:
         """One refinement step on the first float32 solve: keep float32 if its correction is within
         ``single_tolerance`` (weighted max norm), else factor J again in double precision."""
         self._check = False
-        refined, self._single_error = refinement_check(x, b, self._J, self._solve_factored, self.weights,
-                                                       self.single_tolerance)
-        if refined is not None:
-            return refined
-        self._single = False
-        self._factor_in(np.float64, self._J)
-        return self._solve_factored(b)
+        x, self._single_error, self._single = checked_first_solve(
+            x, b, self._J, self._solve_factored, self.weights, self.single_tolerance,
+            lambda: self._factor_in(np.float64, self._J))
+        return x

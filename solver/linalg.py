@@ -161,20 +161,24 @@ def band_ordering(pattern: sp.spmatrix, sweeps: int = 4) -> np.ndarray:
     return best
 
 
-def refinement_check(x, b, J, solve, weights, tolerance):
-    """One step of iterative refinement of a single-precision solve x of J x = b (residual in float64):
-    ``(x + dx, e)`` if the relative correction e = |w dx| / |w x| (max norms weighted by ``weights``)
-    is within ``tolerance``, else ``(None, e)``.
+def checked_first_solve(x, b, J, solve, weights, tolerance, refactor_double):
+    """The check of a single-precision factorization's first solve x of J x = b: one step of iterative
+    refinement with the residual in float64. Returns ``(x + dx, e, True)`` if the relative correction
+    e = |w dx| / |w x| (max norms weighted by ``weights``) is within ``tolerance``; otherwise J is
+    factored again by ``refactor_double()`` and ``(solve(b), e, False)`` is returned.
 
     >>> J = sp.csc_matrix(np.diag([2.0, 4.0]))
-    >>> refinement_check(np.array([0.5, 0.25]), np.ones(2), J, lambda r: r / [2.0, 4.0], None, 0.05)
-    (array([0.5 , 0.25]), 0.0)
+    >>> checked_first_solve(np.array([0.5, 0.25]), np.ones(2), J, lambda r: r / [2.0, 4.0], None, 0.05, None)
+    (array([0.5 , 0.25]), 0.0, True)
     """
     dx = solve(b - J @ x)
     w = 1.0 if weights is None else weights
     scale, err = np.abs(w * x).max(), np.abs(w * dx).max()
     e = float(err / scale) if scale > 0 else (0.0 if err == 0 else np.inf)
-    return (x + dx if e <= tolerance else None), e          # (None for NaN)
+    if e <= tolerance:                       # (False for NaN)
+        return x + dx, e, True
+    refactor_double()
+    return solve(b), e, False
 
 
 class BandLU:
@@ -294,10 +298,7 @@ class BandLU:
         """One refinement step on the first float32 solve: keep float32 if its correction is within
         ``single_tolerance`` (weighted max norm), else factor J again in double precision."""
         self._check = False
-        refined, self.single_error = refinement_check(x, b, self._J, self._band_solve_perm, self.weights,
-                                                      self.single_tolerance)
-        if refined is not None:
-            return refined
-        self.solving_in_single = False
-        self._band_factor_from(self._flat, self._J)
-        return self._band_solve_perm(b)
+        x, self.single_error, self.solving_in_single = checked_first_solve(
+            x, b, self._J, self._band_solve_perm, self.weights, self.single_tolerance,
+            lambda: self._band_factor_from(self._flat, self._J))
+        return x
