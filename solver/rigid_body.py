@@ -103,11 +103,6 @@ def cardan_matrix(theta: np.ndarray) -> np.ndarray:
     return _cardan(float(theta[0]), float(theta[1]), float(theta[2]))[0]
 
 
-def cardan_derivatives(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A (3, 3), A_theta (3, 3, 3) and A_theta_theta (3, 3, 3, 3)."""
-    return _cardan(float(theta[0]), float(theta[1]), float(theta[2]))
-
-
 def angles_from_matrix(A: np.ndarray, alpha_prev: float | None = None) -> np.ndarray:
     """Cardan angles z-x'-y'' of a rotation matrix; alpha continued from ``alpha_prev`` (no wrap)."""
     beta = np.arcsin(np.clip(A[2, 1], -1.0, 1.0))

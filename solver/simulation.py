@@ -35,9 +35,9 @@ class RunSettings:
     ``error_tolerance``: a step whose local error estimate
     (:meth:`solver.integrator.GeneralizedAlpha.local_error`) exceeds it is split into substeps. The
     3e-5 m default is twice the largest estimate of a smooth run at the app's step 2.5e-3 s (and some
-    fifty times that at 5e-4 s, where it does not act): it catches the start of the blow-ups that
-    the live step met at e = 3, 22 and 30 mm after the paper's release (estimate 1e-5 m, then 5e-5 m a
-    step before Newton failed). It acts only with numerical damping (rho_inf < 1): the undamped scheme
+    fifty times that at 5e-4 s, where the paper's run never reaches it): it catches the start of the
+    blow-ups that the live step met at e = 3, 22 and 30 mm after the paper's release (estimate
+    1e-5 m, then 5e-5 m a step before Newton failed), and the same vibration acts at 5e-4 s there. It acts only with numerical damping (rho_inf < 1): the undamped scheme
     keeps the spring's highest modes, whose acceleration jitter the estimate would take for error.
     None: no error control.
     """
