@@ -25,11 +25,11 @@ import scipy.linalg as sl
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from solver.blocktri import BlockTriLU  # noqa: E402
-from solver.integrator import GeneralizedAlpha  # noqa: E402
-from solver.linalg import BandLU  # noqa: E402
-from solver.params import Parameters  # noqa: E402
-from solver.pendulum import Pendulum  # noqa: E402
+from wilberviz.solver.solvers.blocktri import BlockTriLU  # noqa: E402
+from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha  # noqa: E402
+from wilberviz.solver.solvers.linalg import BandLU  # noqa: E402
+from wilberviz.solver.pendulum.params import Parameters  # noqa: E402
+from wilberviz.solver.pendulum.model import Pendulum  # noqa: E402
 
 HOST_SPEED = Path(__file__).resolve().parents[2] / "shared" / "tools" / "host-speed.py"
 

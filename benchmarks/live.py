@@ -30,9 +30,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from solver.params import Parameters  # noqa: E402
-from solver.pendulum import Pendulum  # noqa: E402
-from solver.simulation import Run, RunSettings, collect  # noqa: E402
+from wilberviz.solver.pendulum.params import Parameters  # noqa: E402
+from wilberviz.solver.pendulum.model import Pendulum  # noqa: E402
+from wilberviz.solver.studies.simulation import Run, RunSettings, collect  # noqa: E402
 from wilberviz.live import LIVE_DT, LiveSession, LiveSettings, Statics  # noqa: E402
 from wilberviz.serve import App  # noqa: E402
 

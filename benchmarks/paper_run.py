@@ -59,9 +59,9 @@ def main():
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--save", default=None, help="keep the bob's path in this .npz")
     args = ap.parse_args()
-    from solver.params import Parameters
-    from solver.pendulum import Pendulum
-    from solver.simulation import Run, RunSettings, collect
+    from wilberviz.solver.pendulum.params import Parameters
+    from wilberviz.solver.pendulum.model import Pendulum
+    from wilberviz.solver.studies.simulation import Run, RunSettings, collect
 
     model = Pendulum(Parameters().with_values(discretization={"elements": args.elements}))
     st = RunSettings(t_end=args.t_end, dt=args.dt)

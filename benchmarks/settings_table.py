@@ -22,9 +22,9 @@ PULL_DOWN = 0.03        # [m] the app's default pull-down
 
 def one(args):
     e_mm, start, dt, t_end = args
-    from solver.params import Parameters
-    from solver.pendulum import Pendulum
-    from solver.simulation import Run, RunSettings, collect
+    from wilberviz.solver.pendulum.params import Parameters
+    from wilberviz.solver.pendulum.model import Pendulum
+    from wilberviz.solver.studies.simulation import Run, RunSettings, collect
 
     model = Pendulum(Parameters().with_values(bob={"eccentricity": e_mm * 1e-3}))
     st = RunSettings(t_end=t_end, dt=dt, start="unloaded" if start == "unloaded" else "equilibrium",

@@ -8,7 +8,7 @@ then the best of the repeated equilibria and the Newton work behind them.
 import argparse
 import time
 
-from solver.pendulum import Pendulum
+from wilberviz.solver.pendulum.model import Pendulum
 
 
 def main():
@@ -16,7 +16,7 @@ def main():
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--elements", type=int, default=128)
     args = ap.parse_args()
-    from solver.params import Parameters
+    from wilberviz.solver.pendulum.params import Parameters
 
     t0 = time.perf_counter()
     model = Pendulum(Parameters().with_values(discretization={"elements": args.elements}))

@@ -14,10 +14,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from solver.params import Parameters  # noqa: E402
-from solver.pendulum import Pendulum  # noqa: E402
-from solver.tune import PAPER_INERTIA_ZZ, exchange_run, tune_nuts  # noqa: E402
-from solver.bob import eccentricity_for_inertia  # noqa: E402
+from wilberviz.solver.pendulum.params import Parameters  # noqa: E402
+from wilberviz.solver.pendulum.model import Pendulum  # noqa: E402
+from wilberviz.solver.studies.tune import PAPER_INERTIA_ZZ, exchange_run, tune_nuts  # noqa: E402
+from wilberviz.solver.pendulum.bob import eccentricity_for_inertia  # noqa: E402
 
 
 def main():

@@ -6,8 +6,8 @@ import pytest
 # for the commands the tests start (tests/test_cache.py tests the cache itself)
 os.environ["WILBERVIZ_CACHE_DIR"] = "off"
 
-from solver.params import Parameters
-from solver.pendulum import model_card
+from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.solver.pendulum.model import model_card
 
 
 @pytest.fixture(scope="session")

@@ -2,13 +2,13 @@
 
 import numpy as np
 
-from solver.beam import CrossSection, DirectorBeam
-from solver.bspline import Mesh
-from solver.joints import BeamNodeFrame, FixedFrame, RigidConnection
-from solver.loads import NodeLoad
-from solver.reference import fit_reference, straight_line
-from solver.statics import StaticSolver
-from solver.system import System
+from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
+from wilberviz.solver.discretization.bspline import Mesh
+from wilberviz.solver.parts.joints import BeamNodeFrame, FixedFrame, RigidConnection
+from wilberviz.solver.parts.loads import NodeLoad
+from wilberviz.solver.discretization.reference import fit_reference, straight_line
+from wilberviz.solver.solvers.statics import StaticSolver
+from wilberviz.solver.system import System
 
 E, G, RHO = 206e9, 81.5e9, 7850.0
 
@@ -27,7 +27,7 @@ def test_cantilever_tip_force_matches_timoshenko_with_shear():
     beam, system = cantilever(L, d, 8, force=(0, F, 0))
     solver = StaticSolver(system, force_scale=F, length_scale=L)
     state = solver.newton(system.q0, np.zeros(system.nla))
-    w = state.q[beam.my_qDOF][-12 + 1]
+    w = state.q[system.coordinates(beam)][-12 + 1]
     EI, GA = E * np.pi * d**4 / 64, G * np.pi * d**2 / 4
     bending, shear = F * L**3 / (3 * EI), F * L / GA
     assert abs(w - (bending + shear)) < 0.01 * (bending + shear)
@@ -41,14 +41,11 @@ def test_tip_moment_rolls_the_beam_into_a_full_circle():
     beam, system = cantilever(L, d, 32, moment=(0, 0, 2 * np.pi * EI / L))
     solver = StaticSolver(system, force_scale=2 * np.pi * EI / L**2, length_scale=L)
 
-    def apply(s):
-        system.load = s
-
-    state = solver.continuation(system.q0, np.zeros(system.nla), apply, first_step=0.05)
-    tip = state.q[beam.my_qDOF][-12:-9]
+    state = solver.continuation(system.q0, np.zeros(system.nla), lambda s: (system, s), first_step=0.05)
+    tip = state.q[system.coordinates(beam)][-12:-9]
     assert np.linalg.norm(tip) < 1e-3 * L
     # every point on the circle of radius L / (2 pi) through the origin, centre (0, L/(2 pi), 0)
-    r = beam.centreline(state.q[beam.my_qDOF], np.linspace(0, 1, 41))
+    r = beam.centreline(state.q[system.coordinates(beam)], np.linspace(0, 1, 41))
     rad = np.linalg.norm(r - [0, L / (2 * np.pi), 0], axis=1)
     assert np.abs(rad - L / (2 * np.pi)).max() < 1e-3 * L
     assert state.constraint_residual < 1e-10

@@ -9,9 +9,9 @@ import pytest
 import scipy.linalg as sl
 import scipy.sparse as sp
 
-import solver.blocktri as blocktri
+import wilberviz.solver.solvers.blocktri as blocktri
 from matrices import chain_kkt
-from solver.blocktri import BlockTriLU
+from wilberviz.solver.solvers.blocktri import BlockTriLU
 
 EPS = np.finfo(float).eps
 
@@ -48,9 +48,9 @@ def blocks_of(lu, J):
 
 @pytest.fixture(scope="module")
 def pendulum_matrix():
-    from solver.integrator import GeneralizedAlpha
-    from solver.params import Parameters
-    from solver.pendulum import Pendulum
+    from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha
+    from wilberviz.solver.pendulum.params import Parameters
+    from wilberviz.solver.pendulum.model import Pendulum
     m = Pendulum(Parameters())
     s = m.system
     it = GeneralizedAlpha(s, 5e-4, 0.5, force_scale=m.force_scale, length_scale=m.length_scale)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from solver.bspline import Mesh, basis, open_uniform_knots
+from wilberviz.solver.discretization.bspline import Mesh, basis, open_uniform_knots
 
 
 @pytest.mark.parametrize("degree", [2, 3, 4])

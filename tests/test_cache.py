@@ -4,11 +4,11 @@ a changed source file misses it, and a cache that cannot be written is no error.
 import numpy as np
 import pytest
 
-import solver.cache as cache_mod
-from solver.cache import Cache
-from solver.params import Parameters
-from solver.pendulum import Pendulum, tangent_stiffness
-from solver.statics import StaticSolver
+import wilberviz.solver.pendulum.cache as cache_mod
+from wilberviz.solver.pendulum.cache import Cache
+from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.solver.pendulum.model import Pendulum, tangent_stiffness
+from wilberviz.solver.solvers.statics import StaticSolver
 
 
 def test_store_load_and_misses(tmp_path, monkeypatch):

@@ -4,11 +4,11 @@ System.corotation builds from the directors."""
 
 import numpy as np
 
-from solver.beam import CrossSection, DirectorBeam
-from solver.bspline import Mesh
-from solver.reference import fit_reference, helix
-from solver.rigid_body import cardan_matrix
-from solver.system import System
+from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
+from wilberviz.solver.discretization.bspline import Mesh
+from wilberviz.solver.discretization.reference import fit_reference, helix
+from wilberviz.solver.parts.rigid_body import cardan_matrix
+from wilberviz.solver.system import System
 
 
 def test_rigid_rotation_turns_forces_and_stiffness():

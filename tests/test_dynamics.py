@@ -7,9 +7,9 @@ Runs are shared (module fixtures); each is 2 s of the paper's violent release or
 import numpy as np
 import pytest
 
-from solver.analysis import fit_two_modes
-from solver.pendulum import Pendulum
-from solver.simulation import RunSettings, simulate
+from wilberviz.solver.studies.analysis import fit_two_modes
+from wilberviz.solver.pendulum.model import Pendulum
+from wilberviz.solver.studies.simulation import RunSettings, simulate
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +102,7 @@ def test_small_swing_has_the_linearized_frequencies(paper_card):
     assert rms < 0.05 * np.ptp(traj.column("z"))              # two modes describe the swing
     assert np.all(np.abs(w_fit / w_lin - 1) < 0.02), (w_fit, w_lin)
     # and the FE model's own linearization (projected onto the constraints) within 1 %
-    from solver.modes import Linearization, bounce_twist_pair
+    from wilberviz.solver.studies.modes import Linearization, bounce_twist_pair
 
     lo, hi = bounce_twist_pair(Linearization(model, eq).modes(6))
     w_fe = 2 * np.pi * np.array([lo.frequency_hz, hi.frequency_hz])
@@ -114,9 +114,9 @@ def test_linear_solvers_land_on_the_same_steps(model):
     # (the default) and float64, and by the band LU (the earlier solver) in float32, each against the
     # band LU in float64. Each step stops within about qtol (1e-7 m) of the exact step, whatever the
     # linear solver, so for this stable scheme n steps may differ by at most about n qtol.
-    from solver.blocktri import BlockTriLU
-    from solver.linalg import BandLU
-    from solver.simulation import Run
+    from wilberviz.solver.solvers.blocktri import BlockTriLU
+    from wilberviz.solver.solvers.linalg import BandLU
+    from wilberviz.solver.studies.simulation import Run
 
     poses, iterations = {}, {}
     for key in ((BandLU, False), (BlockTriLU, True), (BlockTriLU, False), (BandLU, True)):
@@ -127,7 +127,7 @@ def test_linear_solvers_land_on_the_same_steps(model):
         for s in gi.integrate(s, 0.2):
             pass
         assert isinstance(gi._band, key[0]) and gi._band.solving_in_single == key[1]
-        poses[key], iterations[key] = s.q[model.bob.my_qDOF], gi.stats.iterations
+        poses[key], iterations[key] = model.bob_coordinates(s.q), gi.stats.iterations
     n, ref = 400, poses[(BandLU, False)]
     for key, pose in poses.items():
         assert np.abs(pose[:3] - ref[:3]).max() < n * gi.qtol, key

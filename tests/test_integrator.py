@@ -9,7 +9,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.integrate import solve_ivp
 
-from solver.integrator import GeneralizedAlpha, StepError, _anderson, parameters
+from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha, StepError, _anderson, parameters
 
 
 class CartesianPendulum:

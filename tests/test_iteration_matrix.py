@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from solver.beam import CrossSection, DirectorBeam
-from solver.bspline import Mesh
-from solver.joints import BeamNodeFrame, BodyFrame, FixedFrame, RigidConnection
-from solver.loads import BodyLoad, NodeLoad
-from solver.params import Parameters
-from solver.pendulum import Pendulum
-from solver.reference import fit_reference, helix
-from solver.rigid_body import RigidBodyCardan
-from solver.system import Part, System
+from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
+from wilberviz.solver.discretization.bspline import Mesh
+from wilberviz.solver.parts.joints import BeamNodeFrame, BodyFrame, FixedFrame, RigidConnection
+from wilberviz.solver.parts.loads import BodyLoad, NodeLoad
+from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.solver.pendulum.model import Pendulum
+from wilberviz.solver.discretization.reference import fit_reference, helix
+from wilberviz.solver.parts.rigid_body import RigidBodyCardan
+from wilberviz.solver.system import Part, System
 
 RNG = np.random.default_rng(7)
 
@@ -37,15 +37,15 @@ def small_system():
     return System([beam, bob, clamp, joint, load, tip]), bob
 
 
-def reference_matrix(s, t, q, u, a, la, cM, cK, cD):
-    K = cM * s.M(t, q) + cK * (s.Mu_q(t, q, a) - s.h_q(t, q, u) - s.W_la_q(t, q, la)) - cD * s.h_u(t, q, u)
+def reference_matrix(s, t, q, u, a, la, cM, cK, cD, load):
+    K = cM * s.M(t, q) + cK * (s.Mu_q(t, q, a) - s.h_q(t, q, u, load) - s.W_la_q(t, q, la)) - cD * s.h_u(t, q, u)
     G = s.g_q(t, q)
     return sp.bmat([[K, -G.T], [G, None]], format="csc")
 
 
 def random_state(s, bob):
     q = s.q0 + 1e-3 * RNG.standard_normal(s.nq)
-    q[bob.my_qDOF[3:]] += [0.7, 0.3, -0.2]            # large angles for the bob
+    q[s.coordinates(bob)[3:]] += [0.7, 0.3, -0.2]            # large angles for the bob
     return q, RNG.standard_normal(s.nq), RNG.standard_normal(s.nq), RNG.standard_normal(s.nla)
 
 
@@ -63,12 +63,10 @@ def test_iteration_matrix_is_the_composed_formula(model):
         s, bob = m.system, m.bob
     q, u, a, la = random_state(s, bob)
     for cM, cK, cD, load in ((1.0, 0.37, 0.61, 1.0), (0.0, 1.0, 0.0, 0.4), (2.5, 1.3e-7, 4.1e-4, 1.0)):
-        s.load = load
         for _ in range(2):                 # the second call reuses the assembler's maps and the buffers
-            J = s.iteration_matrix(0.3, q, u, a, la, cM, cK, cD)
+            J = s.iteration_matrix(0.3, q, u, a, la, cM, cK, cD, load)
             assert J.shape == (s.nq + s.nla,) * 2
-            assert_close(J, reference_matrix(s, 0.3, q, u, a, la, cM, cK, cD))
-    s.load = 1.0
+            assert_close(J, reference_matrix(s, 0.3, q, u, a, la, cM, cK, cD, load))
 
 
 def test_one_pass_terms_are_the_default_terms():
@@ -84,12 +82,13 @@ def test_one_pass_terms_are_the_default_terms():
         return out
 
     for p in s.parts:
-        if not len(p.qDOF):
+        qi, li = s.coordinates(p), s.multipliers(p)
+        if not len(qi):
             continue
-        qp, up, ap, lp = q[p.qDOF], u[p.qDOF], a[p.qDOF], la[p.laDOF]
+        qp, up, ap, lp = q[qi], u[qi], a[qi], la[li]
         terms, G = p.iteration_terms(0.0, qp, up, ap, lp, cM, cK, cD, load)
         ref, G_ref = Part.iteration_terms(p, 0.0, qp, up, ap, lp, cM, cK, cD, load)
-        n = len(p.qDOF)
+        n = len(qi)
         A, A_ref = dense(terms, n), dense(ref, n)
         assert np.abs(A - A_ref).max() <= 1e-12 * max(np.abs(A_ref).max(), 1e-300), p.name
         if G_ref is None:

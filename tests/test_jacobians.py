@@ -7,13 +7,13 @@ the tolerance 1e-6 relative to the largest Jacobian entry leaves room for both.
 import numpy as np
 import pytest
 
-from solver.beam import CrossSection, DirectorBeam
-from solver.bspline import Mesh
-from solver.joints import BeamNodeFrame, BodyFrame, FixedFrame, RigidConnection
-from solver.loads import BodyLoad, NodeLoad
-from solver.reference import fit_reference, helix
-from solver.rigid_body import RigidBodyCardan, cardan_matrix
-from solver.system import System
+from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
+from wilberviz.solver.discretization.bspline import Mesh
+from wilberviz.solver.parts.joints import BeamNodeFrame, BodyFrame, FixedFrame, RigidConnection
+from wilberviz.solver.parts.loads import BodyLoad, NodeLoad
+from wilberviz.solver.discretization.reference import fit_reference, helix
+from wilberviz.solver.parts.rigid_body import RigidBodyCardan, cardan_matrix
+from wilberviz.solver.system import System
 
 RNG = np.random.default_rng(42)
 
@@ -55,7 +55,7 @@ def small_model():
     tip = NodeLoad(beam, 3, force=[0.1, 0, 0], moment=[0.01, 0.02, -0.03])
     sys_ = System([beam, bob, clamp, joint, load, tip])
     q = sys_.q0 + 1e-3 * RNG.standard_normal(sys_.nq)
-    q[bob.my_qDOF[3:]] += [0.7, 0.3, -0.2]            # large angles for the bob
+    q[sys_.coordinates(bob)[3:]] += [0.7, 0.3, -0.2]            # large angles for the bob
     u = RNG.standard_normal(sys_.nq)
     la = RNG.standard_normal(sys_.nla)
     return dict(sys=sys_, beam=beam, bob=bob, clamp=clamp, joint=joint, load=load, tip=tip, q=q, u=u, la=la)
@@ -63,7 +63,7 @@ def small_model():
 
 def test_beam_internal_force_jacobian(small_model):
     m = small_model
-    beam, q = m["beam"], m["q"][m["beam"].my_qDOF]
+    beam, q = m["beam"], m["q"][m["sys"].coordinates(m["beam"])]
     K = dense(beam.h_q(0, q, None), (beam.nq, beam.nq))
     assert_jacobian(K, fd(lambda x: beam.h(0, x, None), q))
     assert np.abs(K - K.T).max() < 1e-9 * np.abs(K).max()   # a Hessian of the strain energy: symmetric
@@ -71,7 +71,7 @@ def test_beam_internal_force_jacobian(small_model):
 
 def test_beam_internal_forces_are_the_energy_gradient(small_model):
     m = small_model
-    beam, q = m["beam"], m["q"][m["beam"].my_qDOF]
+    beam, q = m["beam"], m["q"][m["sys"].coordinates(m["beam"])]
     grad = fd(lambda x: np.array([beam.strain_energy(x)]), q)[0]
     assert_jacobian(-beam.h(0, q, None), grad)
 
@@ -79,7 +79,7 @@ def test_beam_internal_forces_are_the_energy_gradient(small_model):
 def test_orthonormality_constraint_jacobians(small_model):
     m = small_model
     beam = m["beam"]
-    q, la = m["q"][beam.my_qDOF], m["la"][beam.laDOF]
+    q, la = m["q"][m["sys"].coordinates(beam)], m["la"][m["sys"].multipliers(beam)]
     G = dense(beam.g_q(0, q), (beam.nla, beam.nq))
     assert_jacobian(G, fd(lambda x: beam.g(0, x), q))
     assert np.abs(beam.W_la(0, q, la) - G.T @ la).max() < 1e-13
@@ -91,7 +91,7 @@ def test_orthonormality_constraint_jacobians(small_model):
 def test_rigid_connection_jacobians(small_model, name):
     m = small_model
     part = m[name]
-    q, la = m["q"][part.qDOF], m["la"][part.laDOF]
+    q, la = m["q"][m["sys"].coordinates(part)], m["la"][m["sys"].multipliers(part)]
     n = len(q)
     G = dense(part.g_q(0, q), (6, n))
     assert_jacobian(G, fd(lambda x: part.g(0, x), q))
@@ -102,7 +102,7 @@ def test_rigid_connection_jacobians(small_model, name):
 def test_rigid_body_jacobians(small_model):
     m = small_model
     bob = m["bob"]
-    q, u = m["q"][bob.my_qDOF], m["u"][bob.my_qDOF]
+    q, u = m["q"][m["sys"].coordinates(bob)], m["u"][m["sys"].coordinates(bob)]
     a = RNG.standard_normal(6)
     assert_jacobian(dense(bob.h_q(0, q, u), (6, 6)), fd(lambda x: bob.h(0, x, u), q))
     assert_jacobian(dense(bob.h_u(0, q, u), (6, 6)), fd(lambda v: bob.h(0, q, v), u))
@@ -115,7 +115,7 @@ def test_load_jacobians(small_model):
     m = small_model
     for name in ("load", "tip"):
         part = m[name]
-        q = m["q"][part.qDOF]
+        q = m["q"][m["sys"].coordinates(part)]
         n = len(q)
         assert_jacobian(dense(part.f_load_q(0, q), (n, n)), fd(lambda x: part.f_load(0, x), q))
 
@@ -150,9 +150,7 @@ def test_one_pass_residual_is_the_composed_one(small_model):
     sys_, q, u, la = m["sys"], m["q"], m["u"], m["la"]
     a = RNG.standard_normal(sys_.nq)
     for load in (1.0, 0.3):
-        sys_.load = load
-        R, g = sys_.residual(0.0, q, u, a, la)
-        R_ref = sys_.Mu(0.0, q, a) - sys_.h(0.0, q, u) - sys_.W_la(0.0, q, la)
+        R, g = sys_.residual(0.0, q, u, a, la, load)
+        R_ref = sys_.Mu(0.0, q, a) - sys_.h(0.0, q, u, load) - sys_.W_la(0.0, q, la)
         assert np.abs(R - R_ref).max() <= 1e-12 * np.abs(R_ref).max()
         assert np.abs(g - sys_.g(0.0, q)).max() <= 1e-12
-    sys_.load = 1.0

@@ -5,7 +5,7 @@ import pytest
 import scipy.sparse as sp
 
 from matrices import chain_kkt
-from solver.linalg import BandLU, band_ordering, bandwidths
+from wilberviz.solver.solvers.linalg import BandLU, band_ordering, bandwidths
 
 
 def test_ordering_recovers_the_band_of_a_shuffled_chain():

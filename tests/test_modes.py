@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from solver.loads import BodyLoad
-from solver.lumped import LumpedModel, identify
-from solver.modes import Linearization, bounce_twist_pair
-from solver.pendulum import ALPHA, Z, tuning
-from solver.simulation import Run, RunSettings, collect
-from solver.system import System
-from solver.tune import modal_energies, mode_start
+from wilberviz.solver.parts.loads import BodyLoad
+from wilberviz.solver.studies.lumped import LumpedModel, identify
+from wilberviz.solver.studies.modes import Linearization, bounce_twist_pair
+from wilberviz.solver.pendulum.model import ALPHA, Z, tuning
+from wilberviz.solver.studies.simulation import Run, RunSettings, collect
+from wilberviz.solver.system import System
+from wilberviz.solver.studies.tune import modal_energies, mode_start
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +49,7 @@ def test_identified_parameters_reproduce_the_static_response_to_small_loads(pape
     system = System(model.parts + [load])
     solver = model.solver(system)
     dF, dM = 0.01 * W, lumped.delta * 0.05
-    b = model.bob.my_qDOF
+    b = model.system.coordinates(model.bob)
     resp = []
     for force, moment in (((0, 0, dF), (0, 0, 0)), ((0, 0, 0), (0, 0, dM))):
         dq = []
@@ -85,7 +85,7 @@ def test_a_run_launched_along_a_normal_mode_stays_in_it(paper_card, lumped, whic
     run = Run(model, RunSettings(t_end=10.0, dt=5e-3, start="equilibrium", displacement=disp, twist=twist), equilibrium=eq)
     traj, err = collect(run)
     assert err is None
-    qb = eq.q[model.bob.my_qDOF]
+    qb = model.bob_coordinates(eq.q)
     t = traj.t
     z, th = traj.column("z") - qb[Z], traj.column("alpha") - qb[ALPHA]
     E = modal_energies(lumped, z, th, np.gradient(z, t), np.gradient(th, t))

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from solver.params import ParameterError, Parameters, load_parameters
+from wilberviz.solver.pendulum.params import ParameterError, Parameters, load_parameters
 
 
 def run(*args):

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from solver.pendulum import Pendulum
-from solver.simulation import ENERGY_KEYS, Run, RunSettings, collect
+from wilberviz.solver.pendulum.model import Pendulum
+from wilberviz.solver.studies.simulation import ENERGY_KEYS, Run, RunSettings, collect
 from wilberviz.record import RrdLogger, rerun_executable
 
 ENV = {**os.environ, "RERUN_ANALYTICS": "0"}
@@ -36,7 +36,7 @@ def recorded(tmp_path_factory):
     model = Pendulum()
     st = RunSettings(t_end=0.2, dt=1e-3, fps=60)
     run = Run(model, st)
-    eq = run.equilibrium.q[model.bob.my_qDOF]
+    eq = model.bob_coordinates(run.equilibrium.q)
     logger = RrdLogger(path, model, st, z_equilibrium=eq[2], alpha_equilibrium=eq[3])
     traj, error = collect(run, on_frame=logger)
     logger.close()

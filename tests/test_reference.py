@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from solver.params import Parameters
+from wilberviz.solver.pendulum.params import Parameters
 
 
 def test_helix_fit_error_well_below_wire_radius(paper_card):

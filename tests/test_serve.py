@@ -9,8 +9,8 @@ import urllib.request
 import numpy as np
 import pytest
 
-from solver.integrator import GeneralizedAlpha, StepError
-from solver.params import Parameters
+from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha, StepError
+from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.record import rerun_executable
 from wilberviz.live import LiveError, LiveSession, LiveSettings, Statics
 from wilberviz.serve import App, PortBusy
@@ -63,8 +63,8 @@ def test_frames_arrive_in_time_order_and_a_restart_discards_the_old_run(statics)
 def test_the_pulled_down_start_is_solved_once_for_every_eccentricity():
     # the nuts change the bob's inertia, not its weight: the held static state is the same for every
     # e (against a fresh static solve at another e, to the statics' tolerance), so a slider restart skips it
-    from solver.pendulum import Pendulum
-    from solver.simulation import pulled_down
+    from wilberviz.solver.pendulum.model import Pendulum
+    from wilberviz.solver.studies.simulation import pulled_down
     own = Statics()
     live = LiveSettings(eccentricity=0.009, displacement=0.02, twist=0.1)
     m1 = Pendulum(PARAMS.with_values(bob={"eccentricity": 0.009}))

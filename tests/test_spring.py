@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from solver.loads import BodyLoad
-from solver.params import Parameters
-from solver.pendulum import ALPHA, Z, Pendulum
-from solver.system import System
-from solver.theory import LoveHelix, open_coiled
+from wilberviz.solver.parts.loads import BodyLoad
+from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.solver.pendulum.model import ALPHA, Z, Pendulum
+from wilberviz.solver.system import System
+from wilberviz.solver.studies.theory import LoveHelix, open_coiled
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def _static_response(model, force=(0, 0, 0), moment=(0, 0, 0)):
     system = System(model.parts + [load])
     state = model.solver(system).newton(system.q0, np.zeros(system.nla))
     assert state.constraint_residual < 1e-10
-    return state.q[model.bob.my_qDOF] - system.q0[model.bob.my_qDOF]
+    return model.bob_coordinates(state.q) - model.bob_coordinates(system.q0)
 
 
 def test_axial_stiffness_under_one_percent_of_the_weight(weightless):

@@ -14,7 +14,7 @@ from typing import Optional
 
 import typer
 
-from solver.params import ParameterError, Parameters, load_parameters
+from wilberviz.solver.pendulum.params import ParameterError, Parameters, load_parameters
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Nonlinear director-beam simulation of the Wilberforce pendulum.")
@@ -65,8 +65,8 @@ def info(
 ) -> None:
     """Print the model card: sizes, bob, static equilibrium, tangent stiffnesses, tuning."""
     params = build_parameters(config, eccentricity, elements)
-    from solver.pendulum import model_card
-    from solver.statics import ConvergenceError
+    from wilberviz.solver.pendulum.model import model_card
+    from wilberviz.solver.solvers.statics import ConvergenceError
 
     try:
         card, _, _ = model_card(params)
@@ -111,7 +111,7 @@ TwistOpt = typer.Option(0.0, "--twist", help="Turn from equilibrium [deg] (--sta
 
 def run_settings(t_end, dt, rho_inf, start, displacement_mm, twist_deg, fps=60.0):
     """Validated RunSettings from command-line values (mm, degrees)."""
-    from solver.simulation import RunSettings, SimulationError
+    from wilberviz.solver.studies.simulation import RunSettings, SimulationError
 
     st = RunSettings(t_end=t_end, dt=dt, rho_inf=rho_inf, start=start, displacement=displacement_mm * 1e-3,
                      twist=math.radians(twist_deg), fps=fps)
@@ -159,8 +159,8 @@ def ctrl_c_between_steps():
 
 def run_to_files(params, st, stem: Path, label: str = "simulating"):
     """Simulate with a progress bar and write STEM.csv and STEM.npz (also after Ctrl-C or a failed step)."""
-    from solver.pendulum import Pendulum
-    from solver.simulation import Run, SimulationError, collect
+    from wilberviz.solver.pendulum.model import Pendulum
+    from wilberviz.solver.studies.simulation import Run, SimulationError, collect
 
     from .progress import Progress
 
@@ -183,7 +183,7 @@ def run_to_files(params, st, stem: Path, label: str = "simulating"):
 
 def end_of_run(traj, error, holder: str) -> None:
     """Exit 130 after Ctrl-C, 1 after a failed step (saying what the output holds), else return."""
-    from solver.integrator import StepError
+    from wilberviz.solver.solvers.generalized_alpha import StepError
 
     if isinstance(error, KeyboardInterrupt):
         typer.echo(f"interrupted at t = {traj.t[-1]:.4f} s; {holder} the run up to then", err=True)
@@ -265,8 +265,8 @@ def record(
         fail(problem)
     st = run_settings(t_end, dt, rho_inf, start, displacement, twist, fps)
     params = build_parameters(config, eccentricity, elements)
-    from solver.pendulum import Pendulum
-    from solver.simulation import Run, SimulationError, collect
+    from wilberviz.solver.pendulum.model import Pendulum
+    from wilberviz.solver.studies.simulation import Run, SimulationError, collect
 
     from .progress import Progress
     from .record import RrdLogger
@@ -276,7 +276,7 @@ def record(
         run = Run(model, st)
     except SimulationError as exc:
         fail(str(exc))
-    eq = run.equilibrium.q[model.bob.my_qDOF]
+    eq = model.bob_coordinates(run.equilibrium.q)
     logger = RrdLogger(out, model, st, z_equilibrium=eq[2], alpha_equilibrium=eq[3])
     bar = Progress(st.t_end, st.steps, "recording")
     try:
@@ -316,9 +316,9 @@ def modes(
     if not 1 <= count <= 50:
         fail(f"--count {count} is out of range: must lie in [1, 50]")
     params = build_parameters(config, eccentricity, elements)
-    from solver.modes import normal_modes
-    from solver.pendulum import Pendulum
-    from solver.statics import ConvergenceError
+    from wilberviz.solver.studies.modes import normal_modes
+    from wilberviz.solver.pendulum.model import Pendulum
+    from wilberviz.solver.solvers.statics import ConvergenceError
 
     model = Pendulum(params)
     try:
@@ -344,9 +344,9 @@ def tune(
 ) -> None:
     """Find the nut eccentricity for complete energy exchange (linear estimate, refined by FE runs)."""
     params = build_parameters(config, None, elements)
-    from solver.integrator import StepError
-    from solver.statics import ConvergenceError
-    from solver.tune import tune_nuts
+    from wilberviz.solver.solvers.generalized_alpha import StepError
+    from wilberviz.solver.solvers.statics import ConvergenceError
+    from wilberviz.solver.studies.tune import tune_nuts
 
     try:
         res = tune_nuts(params, progress=lambda msg: typer.echo(msg, err=True))
@@ -385,8 +385,8 @@ def sweep(
         fail(f"--out {out}: exists and is not a directory")
     if not out.parent.is_dir():
         fail(f"--out {out}: directory {str(out.parent)!r} does not exist")
-    from solver.modes import sweep as run_sweep
-    from solver.statics import ConvergenceError
+    from wilberviz.solver.studies.modes import sweep as run_sweep
+    from wilberviz.solver.solvers.statics import ConvergenceError
 
     try:
         rows = run_sweep(params, values, progress=lambda i, n: typer.echo(f"\r  {i}/{n} eccentricities", err=True, nl=i == n))

@@ -24,11 +24,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from solver.integrator import StepError
-from solver.params import ParameterError, Parameters
-from solver.pendulum import ALPHA, Z, Pendulum, StaticState, Tuning, statics_key, tuning
-from solver.simulation import Frame, Run, RunSettings, SimulationError, pulled_down
-from solver.statics import ConvergenceError
+from wilberviz.solver.solvers.generalized_alpha import StepError
+from wilberviz.solver.pendulum.params import ParameterError, Parameters
+from wilberviz.solver.pendulum.model import ALPHA, Z, Pendulum, StaticState, Tuning, statics_key, tuning
+from wilberviz.solver.studies.simulation import Frame, Run, RunSettings, SimulationError, pulled_down
+from wilberviz.solver.solvers.statics import ConvergenceError
 
 LIVE_DT = 2.5e-3           # [s] see benchmarks/live.py: the bob's path stays within 1 mm of dt 5e-4
 DISPLACEMENT_RANGE = (-0.06, 0.12)     # [m] pulled down (+) or pushed up (-) from the equilibrium
@@ -140,7 +140,7 @@ class Worker(threading.Thread):
         try:
             self.model = model = Pendulum(self.params)
             eq = self.statics.equilibrium(model)
-            qb = eq.q[model.bob.my_qDOF]
+            qb = model.bob_coordinates(eq.q)
             self.z_eq, self.alpha_eq = float(qb[Z]), float(qb[ALPHA])
             self.E_eq = model.system.energies(0.0, eq.q, np.zeros_like(eq.q))
             run = Run(model, self.live.run_settings(), equilibrium=eq, start_q=self.statics.start_q(model, self.live))

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from solver.bob import solids
-from solver.params import Bob
+from wilberviz.solver.pendulum.bob import solids
+from wilberviz.solver.pendulum.params import Bob
 
 _AXIS_ROT = {0: trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]),
              1: trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]),
@@ -52,7 +52,7 @@ class SpringSampler:
     """Centreline and directors at fixed xi, from control points by one matrix product (basis built once)."""
 
     def __init__(self, mesh, per_element: int = 8):
-        from solver.bspline import basis
+        from wilberviz.solver.discretization.bspline import basis
 
         self.xi = np.linspace(0.0, 1.0, mesh.elements * per_element + 1)
         self.B = basis(mesh.knots, mesh.degree, self.xi)

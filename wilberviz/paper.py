@@ -8,17 +8,17 @@ from pathlib import Path
 
 import numpy as np
 
-from solver.analysis import beat_summary
-from solver.bob import mass_properties
-from solver.params import Parameters
-from solver.pendulum import model_card
-from solver.simulation import Run, RunSettings, collect
+from wilberviz.solver.studies.analysis import beat_summary
+from wilberviz.solver.pendulum.bob import mass_properties
+from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.solver.pendulum.model import model_card
+from wilberviz.solver.studies.simulation import Run, RunSettings, collect
 
 from .progress import Progress
 
 
 def _run(params: Parameters, st: RunSettings, label: str, stop=None):
-    from solver.pendulum import Pendulum
+    from wilberviz.solver.pendulum.model import Pendulum
 
     model = Pendulum(params)
     run = Run(model, st)
@@ -37,7 +37,7 @@ def _summary(traj, run, card, I_zz: float) -> dict:
     z, alpha = traj.column("z"), traj.column("alpha")
     vz = np.gradient(z, t)
     wz = np.gradient(alpha, t)
-    eq = run.equilibrium.q[run.model.bob.my_qDOF]
+    eq = run.model.bob_coordinates(run.equilibrium.q)
     carrier = 1.0 / card.vertical_frequency_hz
     s = beat_summary(t, z, alpha, vz, wz, eq[2], eq[3], card.bob_mass_kg, I_zz,
                      card.axial_stiffness_N_per_m, card.torsional_stiffness_Nm_per_rad, carrier)

@@ -25,7 +25,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from solver.simulation import ENERGY_KEYS, Frame, RunSettings
+from wilberviz.solver.studies.simulation import ENERGY_KEYS, Frame, RunSettings
 
 from .meshes import SpringSampler, bob_mesh, quaternion_xyzw
 

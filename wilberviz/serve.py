@@ -20,9 +20,9 @@ import numpy as np
 import viser
 import viser.uplot as vu
 
-from solver.bspline import Mesh
-from solver.params import ParameterError, Parameters
-from solver.simulation import Frame
+from wilberviz.solver.discretization.bspline import Mesh
+from wilberviz.solver.pendulum.params import ParameterError, Parameters
+from wilberviz.solver.studies.simulation import Frame
 
 from .live import DISPLACEMENT_RANGE, LiveError, LiveSession, LiveSettings, Statics
 from .meshes import SpringSampler, Tube, bob_mesh, quaternion_xyzw
@@ -298,7 +298,7 @@ class App:
         return v
 
     def _compute_tuning(self) -> None:
-        from solver.pendulum import Pendulum
+        from wilberviz.solver.pendulum.model import Pendulum
         try:
             tune = self.session.statics.tuning(Pendulum(self.session.params))
         except Exception as exc:          # the app keeps working without the button
@@ -314,7 +314,7 @@ class App:
         """Restart released along normal mode ``which`` (0 lower, 1 upper) of the lumped model, pulled
         down by ``amplitude`` (less if the twist would exceed ``max_twist`` [rad]: a small-amplitude
         mode): the pendulum then bounces and twists without exchanging energy."""
-        from solver.tune import mode_start
+        from wilberviz.solver.studies.tune import mode_start
 
         lumped = self._lumped()
         if lumped is None:
@@ -328,8 +328,8 @@ class App:
 
     def _lumped(self, params: Parameters | None = None):
         """The lumped model of the current (or given) parameters, once the tuning is known."""
-        from solver.lumped import identify
-        from solver.pendulum import Pendulum
+        from wilberviz.solver.studies.lumped import identify
+        from wilberviz.solver.pendulum.model import Pendulum
 
         params = params or self.session.params
         tune = self.session.statics.cached_tuning(params)
@@ -344,7 +344,7 @@ class App:
         """The lumped model's normal and uncoupled frequencies over the screw, the current e marked."""
         from dataclasses import replace as dc_replace
 
-        from solver.bob import mass_properties
+        from wilberviz.solver.pendulum.bob import mass_properties
 
         L = self._lumped()
         if L is None:

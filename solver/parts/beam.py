@@ -38,9 +38,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _beam_kernels as kern
-from .assembly import element_pattern
-from .bspline import Mesh, Quadrature
-from .system import Part
+from ..discretization.assembly import element_pattern
+from ..discretization.bspline import Mesh, Quadrature
+from .base import Part
 
 
 @dataclass(frozen=True)
@@ -98,8 +98,6 @@ class DirectorBeam(Part):
         self.ella = (6 * mesh.elnodes[:, :, None] + np.arange(6)[None, None, :]).reshape(mesh.elements, 6 * nn)
         self._N, self._dN, self._w = mesh.N, mesh.dN, mesh.w
         self.J = self._metric(mesh.quadrature)
-        self._cache_internal = None
-        self._cache_g = None
         self._iter_buffers = None
         self._triples = np.arange(self.nq).reshape(-1, 3)     # r, d1, d2, d3 of every control point
         # strain-energy quadratures: bending and torsion (K_i) with the full Gauss rule; axial and
@@ -188,16 +186,7 @@ class DirectorBeam(Part):
         return self._M_csr @ a
 
     def h(self, t, q, u):
-        return self._internal(q)[0]
-
-    def _internal(self, q):
-        """(f_int, E), kept for the last q: the energy read-out after a step costs nothing."""
-        cache = self._cache_internal
-        if cache is not None and np.array_equal(cache[0], q):
-            return cache[1]
-        out = kern.internal_forces(np.ascontiguousarray(q), self.eldof, *self._energy_rule, self.nq)
-        self._cache_internal = (q.copy(), out)
-        return out
+        return kern.internal_forces(np.ascontiguousarray(q), self.eldof, *self._energy_rule, self.nq)[0]
 
     def h_q(self, t, q, u):
         Ke = kern.stiffness(np.ascontiguousarray(q), self.eldof, *self._energy_rule)
@@ -207,9 +196,6 @@ class DirectorBeam(Part):
         return self._f_grav
 
     def g(self, t, q):
-        cache = self._cache_g
-        if cache is not None and np.array_equal(cache[0], q):
-            return cache[1]
         return kern.ortho_constraints(np.ascontiguousarray(q), self.eldof, self._N, self._w, self.nla)
 
     def g_q(self, t, q):
@@ -217,11 +203,9 @@ class DirectorBeam(Part):
         return self._pat_g[0], self._pat_g[1], Ge.ravel()
 
     def W_la(self, t, q, la):
-        """g_q^T la; g at the same q comes out of the same pass and is kept for :meth:`g`."""
-        f, g = kern.ortho_forces(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof, self._N,
-                                 self._w, self.nq, self.nla)
-        self._cache_g = (q.copy(), g)
-        return f
+        """g_q^T la (the same compiled pass also gives g, which :meth:`residual` uses)."""
+        return kern.ortho_forces(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof, self._N,
+                                 self._w, self.nq, self.nla)[0]
 
     def residual(self, t, q, u, a, la, load: float = 1.0):
         """M a - f_int - load f_grav - W la and g in one compiled pass
@@ -266,9 +250,6 @@ class DirectorBeam(Part):
         return [(*self._pat_band, band.reshape(-1), 1.0)], (*self._pat_g_compact, Ge.reshape(-1))
 
     def strain_energy(self, q) -> float:
-        cache = self._cache_internal
-        if cache is not None and np.array_equal(cache[0], q):
-            return cache[1][1]
         return kern.strain_energy(np.ascontiguousarray(q), self.eldof, *self._energy_rule)
 
     def energies(self, t, q, u):

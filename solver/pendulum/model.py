@@ -14,16 +14,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .beam import CrossSection, DirectorBeam
+from ..parts.beam import CrossSection, DirectorBeam
 from .bob import eccentricity_for_inertia, mass_properties
-from .bspline import Mesh
+from ..discretization.bspline import Mesh
 from .cache import Cache
-from .joints import BeamNodeFrame, BodyFrame, FixedFrame, PrescribedCoordinates, RigidConnection
+from ..parts.joints import BeamNodeFrame, BodyFrame, FixedFrame, PrescribedCoordinates, RigidConnection
 from .params import Parameters
-from .reference import FitReport, fit_reference, helix
-from .rigid_body import RigidBodyCardan
-from .statics import StaticSolver, StaticState
-from .system import System
+from ..discretization.reference import FitReport, fit_reference, helix
+from ..parts.rigid_body import RigidBodyCardan
+from ..solvers.statics import StaticSolver, StaticState
+from ..system import System
 
 Z, ALPHA = 2, 3   # bob coordinates: height of the centre of mass, first Cardan angle
 
@@ -77,6 +77,14 @@ class Pendulum:
         pres = PrescribedCoordinates(self.bob, [Z, ALPHA], [z, alpha])
         return System(self.parts + [pres]), pres
 
+    def bob_coordinates(self, q: np.ndarray) -> np.ndarray:
+        """The bob's (x, y, z, alpha, beta, gamma) in the system's vector q (a copy)."""
+        return q[self.system.coordinates(self.bob)]
+
+    def beam_coordinates(self, q: np.ndarray) -> np.ndarray:
+        """The beam's control points (nbasis, 12) [r, d1, d2, d3] in the system's vector q."""
+        return q[self.system.coordinates(self.beam)].reshape(-1, 12)
+
     # -- static states -------------------------------------------------------------------------
     def static_equilibrium(self, cache: Cache | None = None) -> StaticState:
         """Load stepping from the unloaded helix to full gravity; kept in ``cache`` (by default
@@ -89,15 +97,7 @@ class Pendulum:
                                float(hit["constraint_residual"]), int(hit["load_steps"]),
                                [tuple(h) for h in hit["history"]])
         s = self.system
-        solver = self.solver()
-
-        def apply(load):
-            s.load = load
-
-        try:
-            eq = solver.continuation(s.q0, np.zeros(s.nla), apply)
-        finally:
-            s.load = 1.0
+        eq = self.solver().continuation(s.q0, np.zeros(s.nla), lambda load: (s, load))
         cache.save("equilibrium", key, q=eq.q, la=eq.la, iterations=eq.iterations, force_residual=eq.force_residual,
                    constraint_residual=eq.constraint_residual, load_steps=eq.load_steps,
                    history=np.array(eq.history, dtype=float).reshape(-1, 2))
@@ -108,17 +108,18 @@ class Pendulum:
 
         The multipliers of the last two constraints are dV/dz and dV/dalpha.
         """
-        qb = eq.q[self.bob.my_qDOF]
-        system, pres = self.with_prescribed(qb[Z], qb[ALPHA])
-        solver = self.solver(system)
-        target0 = pres.target.copy()
-        delta = np.array([dz, dalpha])
+        z0, alpha0 = self.bob_coordinates(eq.q)[[Z, ALPHA]]
+        systems = {}
 
-        def apply(s):
-            pres.target = target0 + s * delta
+        def at(s):                       # the system holding the bob at the fraction s of the move
+            if s not in systems:
+                systems[s] = self.with_prescribed(z0 + s * dz, alpha0 + s * dalpha)[0]
+            return systems[s], 1.0
 
-        state = solver.continuation(eq.q, np.r_[eq.la, 0.0, 0.0], apply, first_step=1.0)
-        return state, system
+        solver = self.solver(at(1.0)[0])
+        state = solver.continuation(eq.q, np.r_[eq.la, 0.0, 0.0], at, first_step=1.0,
+                                    parameter="fraction of the prescribed move")
+        return state, at(1.0)[0]
 
 
 def tangent_stiffness(model: Pendulum, eq: StaticState, hz: float = 1e-4, ha: float = 1e-3,
@@ -214,7 +215,7 @@ def model_card(params: Parameters | None = None) -> tuple[ModelCard, Pendulum, S
     model = Pendulum(params)
     p = model.params
     eq = model.static_equilibrium()
-    qb0, qb = model.system.q0[model.bob.my_qDOF], eq.q[model.bob.my_qDOF]
+    qb0, qb = model.bob_coordinates(model.system.q0), model.bob_coordinates(eq.q)
     tune = tuning(model, eq)
     k, delta, coupling = tune.k, tune.delta, tune.coupling
     m = model.mass_properties.mass

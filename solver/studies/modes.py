@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from .pendulum import ALPHA, Z, Pendulum
-from .statics import StaticState
+from ..pendulum.model import ALPHA, Z, Pendulum
+from ..solvers.statics import StaticState
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,7 @@ class Linearization:
     def _classify(self, f: float, phi: np.ndarray) -> Mode:
         """Kinetic-energy shares of the bob's coordinates in a mode with phi^T M phi = 1."""
         model = self.model
-        b = model.bob.my_qDOF
+        b = model.system.coordinates(model.bob)
         Mb = self.M[np.ix_(b, b)]
         pb = phi[b]
         total = float(phi @ self.M @ phi)
@@ -106,7 +106,7 @@ def sweep(params, eccentricities, count: int = 6, progress=None) -> list[dict]:
     """Bounce-twist frequencies against e from the FE linearization and from the lumped model (one
     equilibrium, one stiffness: only the bob's inertia changes with e)."""
     from .lumped import identify
-    from .pendulum import tuning
+    from ..pendulum.model import tuning
 
     model = Pendulum(params)
     eq = model.static_equilibrium()

@@ -15,12 +15,12 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.signal import find_peaks
 
-from .bob import eccentricity_for_inertia, mass_properties
+from ..pendulum.bob import eccentricity_for_inertia, mass_properties
 from .lumped import LumpedModel, identify
-from .params import Parameters
-from .pendulum import ALPHA, Z, Pendulum, tuning
+from ..pendulum.params import Parameters
+from ..pendulum.model import ALPHA, Z, Pendulum, tuning
 from .simulation import Run, RunSettings, collect
-from .statics import StaticState
+from ..solvers.statics import StaticState
 
 PAPER_INERTIA_ZZ = 1.247e-4       # [kg m^2] the paper's bob (e = 7.75 mm)
 
@@ -45,7 +45,7 @@ def exchange_run(params: Parameters, eq: StaticState, e: float, lumped: LumpedMo
     traj, err = collect(run)
     if err is not None:
         raise err
-    qb_eq = eq.q[model.bob.my_qDOF]
+    qb_eq = model.bob_coordinates(eq.q)
     I_eff = lumped.I - mass_properties(params.bob).Theta[2, 2] + model.mass_properties.Theta[2, 2]
     t = traj.t
     z = traj.column("z") - qb_eq[Z]

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .params import Spring
+from ..pendulum.params import Spring
 
 
 def _EI_GJ(s: Spring) -> tuple[float, float]:

@@ -15,7 +15,7 @@ import numba as nb
 import numpy as np
 
 from .rigid_body import RigidBodyCardan, body_point, body_point_second, cardan_matrix
-from .system import Part
+from .base import Part
 
 
 class BeamNodeFrame:
@@ -198,12 +198,8 @@ class RigidConnection(Part):
         rr, cc = np.meshgrid(np.arange(n1 + n2), np.arange(n1 + n2), indexing="ij")
         self._pat_qq = (rr.ravel(), cc.ravel())
 
-    def assembler_callback(self):
-        parts = []
-        for f in (self.f1, self.f2):
-            if f.part is not None:
-                parts.append(f.part.my_qDOF[f.local])
-        self.qDOF = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+    def connections(self):
+        return [(f.part, f.local) for f in (self.f1, self.f2) if f.part is not None]
 
     def _eval(self, q, second: bool = False):
         """Both frames at q, with second derivatives if ``second`` (only W_la_q needs them)."""
@@ -216,17 +212,11 @@ class RigidConnection(Part):
         return np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3)), np.array([[0, 1, 2]]), R[None]
 
     def _g_and_jacobian(self, q):
-        """(g, dg/dq) at q, kept for the last q: the residual asks for g and g_q^T la at the same q."""
-        key = q.tobytes()                  # (18 numbers: cheaper to compare than np.array_equal)
-        cache = getattr(self, "_cache_gG", None)
-        if cache is not None and cache[0] == key:
-            return cache[1]
+        """(g, dg/dq) at q in one compiled pass."""
         (r1, r1q, _, A1, A1q, _), (r2, r2q, _, A2, A2q, _) = self._eval(q)
         c = np.ascontiguousarray
-        g, G = _connection(c(r1, dtype=float), c(r1q, dtype=float), c(A1, dtype=float), c(A1q, dtype=float),
+        return _connection(c(r1, dtype=float), c(r1q, dtype=float), c(A1, dtype=float), c(A1q, dtype=float),
                            c(r2, dtype=float), c(r2q, dtype=float), c(A2, dtype=float), c(A2q, dtype=float), self.W)
-        self._cache_gG = (key, (g, G))
-        return g, G
 
     def g(self, t, q):
         return self._g_and_jacobian(q)[0]
@@ -273,8 +263,8 @@ class PrescribedCoordinates(Part):
         self.target = np.asarray(target, dtype=float).copy()
         self._pat = (np.arange(self.nla), np.arange(self.nla))
 
-    def assembler_callback(self):
-        self.qDOF = self.part.my_qDOF[self.local]
+    def connections(self):
+        return [(self.part, self.local)]
 
     def g(self, t, q):
         return q - self.target

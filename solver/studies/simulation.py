@@ -15,9 +15,9 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from .integrator import GeneralizedAlpha, State, StepError
-from .pendulum import Z, Pendulum
-from .statics import ConvergenceError
+from ..solvers.generalized_alpha import GeneralizedAlpha, State, StepError
+from ..pendulum.model import Z, Pendulum
+from ..solvers.statics import ConvergenceError
 
 START_MODES = ("unloaded", "equilibrium")
 ENERGY_KEYS = ("E_kin_trans", "E_kin_rot", "E_kin_spring", "E_strain", "E_grav", "E_total")
@@ -146,7 +146,7 @@ class Run:
             self.equilibrium = equilibrium or model.static_equilibrium()
         except ConvergenceError as exc:
             raise SimulationError(f"static equilibrium failed: {exc}") from None
-        self.z_equilibrium = float(self.equilibrium.q[model.bob.my_qDOF][Z])
+        self.z_equilibrium = float(model.bob_coordinates(self.equilibrium.q)[Z])
         if settings.start == "unloaded":
             q0 = system.q0.copy()
         elif start_q is not None:
@@ -161,7 +161,7 @@ class Run:
     def record(self, s: State) -> tuple[np.ndarray, dict]:
         """The step row (STEP_COLUMNS) of state ``s``."""
         model = self.model
-        qb = s.q[model.bob.my_qDOF]
+        qb = model.bob_coordinates(s.q)
         E = model.system.energies(s.t, s.q, s.u)
         E["E_total"] = sum(E[k] for k in ENERGY_KEYS[:-1])
         row = np.r_[s.t, qb, [E[k] for k in ENERGY_KEYS], s.iterations]
@@ -175,7 +175,6 @@ class Run:
         model, st = self.model, self.settings
         every = every or st.frame_every
         s = self.state0
-        beam = model.beam.my_qDOF
         for n in range(st.steps + 1):
             if n:
                 if stop is not None and stop():
@@ -188,7 +187,7 @@ class Run:
             row, E = self.record(s)
             frame = None
             if at_frame:
-                frame = Frame(n, s.t, row[1:7].copy(), s.q[beam].reshape(-1, 12).copy(), E, s.iterations,
+                frame = Frame(n, s.t, row[1:7].copy(), model.beam_coordinates(s.q), E, s.iterations,
                               s.residual, self.z_equilibrium)
             yield row, s.residual, frame
 

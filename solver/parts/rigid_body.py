@@ -13,8 +13,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .assembly import dense_pattern
-from .system import Part
+from ..discretization.assembly import dense_pattern
+from .base import Part
 
 
 @nb.njit(cache=True)

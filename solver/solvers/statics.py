@@ -16,7 +16,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .blocktri import BlockTriLU
-from .system import System
+from ..system import System
 
 
 class ConvergenceError(RuntimeError):
@@ -75,48 +75,55 @@ class StaticSolver:
         self.coord_scale = np.where(system.length_coordinates, 1.0, length_scale)   # increments in m
         self._kkt = _KKTSolver()
 
-    def residual(self, q, la):
-        """``(h + W la, g)`` at rest: minus the system's one-pass residual with no acceleration."""
-        zero = np.zeros(self.sys.nq)
-        R, g = self.sys.residual(0.0, q, zero, zero, la)
+    def residual(self, q, la, load: float = 1.0, system: System | None = None):
+        """``(h + load f_load + W la, g)`` at rest: minus the system's one-pass residual with no
+        acceleration (``system``: one with the same coordinates, e.g. with a prescribed target)."""
+        s = system or self.sys
+        zero = np.zeros(s.nq)
+        R, g = s.residual(0.0, q, zero, zero, la, load)
         return -R, g
 
-    def jacobian(self, q, la):
-        """``[[-(dh/dq + d(W la)/dq), -W], [G, 0]]``: the system's one-pass Newton matrix with no mass
-        and no damping term (its force rows carry the opposite sign, see :meth:`newton`)."""
-        s = self.sys
+    def jacobian(self, q, la, load: float = 1.0, system: System | None = None):
+        """``[[-(dh/dq + load df_load/dq + d(W la)/dq), -W], [G, 0]]``: the system's one-pass Newton
+        matrix with no mass and no damping term (its force rows carry the opposite sign, see
+        :meth:`newton`)."""
+        s = system or self.sys
         zero = np.zeros(s.nq)
-        return s.iteration_matrix(0.0, q, zero, zero, la, 0.0, 1.0, 0.0)
+        return s.iteration_matrix(0.0, q, zero, zero, la, 0.0, 1.0, 0.0, load)
 
-    def newton(self, q, la) -> StaticState:
-        """Newton's method from (q, la). Converged when the residuals meet the tolerances, or, for
-        very stiff parts whose rounding floor lies above them, when the increment has fallen below
-        1e-12 of the length scale with the force residual under sqrt(rtol) of the force scale."""
+    def newton(self, q, la, load: float = 1.0, system: System | None = None, where: str = "") -> StaticState:
+        """Newton's method from (q, la) on ``system`` (default: the solver's) at ``load``. Converged
+        when the residuals meet the tolerances, or, for very stiff parts whose rounding floor lies
+        above them, when the increment has fallen below 1e-12 of the length scale with the force
+        residual under sqrt(rtol) of the force scale. ``where`` names the point of a continuation in
+        the error message."""
         q, la = q.copy(), la.copy()
         nq = self.sys.nq
         step = np.inf
+        where = where or f"at load {load:.4g}"
         for it in range(self.max_iter + 1):
             with np.errstate(over="ignore", invalid="ignore"):     # a diverging iterate is caught just below
-                R, g = self.residual(q, la)
+                R, g = self.residual(q, la, load, system)
                 fr = float(np.abs(R * self.row_scale).max())
                 gr = float(np.abs(g).max()) if len(g) else 0.0
             if not (np.isfinite(fr) and np.isfinite(gr)):
-                raise ConvergenceError(f"static Newton produced NaN at load {self.sys.load:.4g}")
+                raise ConvergenceError(f"static Newton produced NaN {where}")
             if gr <= self.gtol and (fr <= self.rtol * self.force_scale or
                                     (step <= 1e-12 * self.length_scale and fr <= np.sqrt(self.rtol) * self.force_scale)):
                 return StaticState(q, la, it, fr, gr)
             if it == self.max_iter:
                 break
-            dx = self._kkt(self.jacobian(q, la), np.concatenate((R, -g)))
+            dx = self._kkt(self.jacobian(q, la, load, system), np.concatenate((R, -g)))
             step = float(np.abs(dx[:nq] * self.coord_scale).max())
             q += dx[:nq]
             la += dx[nq:]
-        raise ConvergenceError(f"static Newton did not converge at load {self.sys.load:.4g}: force residual "
+        raise ConvergenceError(f"static Newton did not converge {where}: force residual "
                                f"{fr:.3g} N, constraint residual {gr:.3g} after {self.max_iter} iterations")
 
-    def continuation(self, q, la, apply: Callable[[float], None], s0: float = 0.0, s1: float = 1.0,
-                     first_step: float = 0.1, min_step: float = 1e-4) -> StaticState:
-        """Follow the equilibrium while ``apply(s)`` moves a parameter from s0 to s1.
+    def continuation(self, q, la, at: Callable[[float], tuple[System, float]], s0: float = 0.0, s1: float = 1.0,
+                     first_step: float = 0.1, min_step: float = 1e-4, parameter: str = "load") -> StaticState:
+        """Follow the equilibrium while a parameter moves from s0 to s1: ``at(s)`` gives the system and
+        its load at s (a system with the solver's coordinates). ``parameter`` names s in messages.
 
         The increment grows after easy steps and is halved after a failed one.
         """
@@ -129,19 +136,18 @@ class StaticSolver:
             s_new = s + ds
             if (s1 - s_new) * np.sign(s1 - s0) < 0:
                 s_new = s1
-            apply(s_new)
+            system, load = at(s_new)
             q_pred, la_pred = state.q, state.la
             if prev is not None:                     # secant predictor along the equilibrium path
                 f = (s_new - s) / (s - prev[0])
                 q_pred = state.q + f * (state.q - prev[1])
                 la_pred = state.la + f * (state.la - prev[2])
             try:
-                trial = self.newton(q_pred, la_pred)
+                trial = self.newton(q_pred, la_pred, load, system, where=f"at {parameter} {s_new:.4g}")
             except (ConvergenceError, RuntimeError, np.linalg.LinAlgError):
                 ds *= 0.5
                 if abs(ds) < min_step * abs(s1 - s0):
-                    apply(s)
-                    raise ConvergenceError(f"load stepping stalled at parameter {s:.4g} (increment {ds:.3g})")
+                    raise ConvergenceError(f"continuation stalled at {parameter} {s:.4g} (increment {ds:.3g})")
                 continue
             prev = (s, state.q, state.la)
             s, state = s_new, trial

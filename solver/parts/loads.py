@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .assembly import dense_pattern
+from ..discretization.assembly import dense_pattern
 from .rigid_body import RigidBodyCardan, skew, spatial_H, spatial_H_derivative
-from .system import Part
+from .base import Part
 
 
 class BodyLoad(Part):
@@ -25,8 +25,8 @@ class BodyLoad(Part):
         r, c = dense_pattern(3, 3)
         self._pat = (r + 3, c + 3)
 
-    def assembler_callback(self):
-        self.qDOF = self.body.my_qDOF
+    def connections(self):
+        return [(self.body, None)]
 
     def f_load(self, t, q):
         return np.r_[self.force, spatial_H(q[3:6]).T @ self.moment]
@@ -56,8 +56,8 @@ class NodeLoad(Part):
         self._pat = (np.concatenate(rows), np.concatenate(cols))
         self._vals = np.concatenate(vals)
 
-    def assembler_callback(self):
-        self.qDOF = self.beam.my_qDOF[self.local]
+    def connections(self):
+        return [(self.beam, self.local)]
 
     def f_load(self, t, q):
         d = q[3:12].reshape(3, 3)
