@@ -26,7 +26,7 @@ import scipy.linalg as sl
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from wilberviz.solver.solvers.blocktri import BlockTriLU  # noqa: E402
-from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha  # noqa: E402
+from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha, Scales  # noqa: E402
 from wilberviz.solver.solvers.linalg import BandLU  # noqa: E402
 from wilberviz.solver.pendulum.params import Parameters  # noqa: E402
 from wilberviz.solver.pendulum.model import Pendulum  # noqa: E402
@@ -38,12 +38,12 @@ def pendulum_matrix(mid_run: bool):
     """The integrator's iteration matrix (CSC) at the start, or after 0.2 s, and its weights."""
     m = Pendulum(Parameters())
     s = m.system
-    it = GeneralizedAlpha(s, 5e-4, 0.5, force_scale=m.force_scale, length_scale=m.length_scale)
+    it = GeneralizedAlpha(s, 5e-4, 0.5, scales=Scales(m.force_scale, m.length_scale, m.mass_scale))
     st = it.initial_state(0.0, s.q0, np.zeros(s.nq))
     if mid_run:
         for st in it.integrate(st, 0.2):
             pass
-    return it.iteration_matrix(st.t + it.dt, st.q, st.u, st.udot, st.la), it._aa_weight
+    return it.iteration_matrix(st.t + it.dt, st.q, st.u, st.udot, st.la), it.weights()
 
 
 def times(f, n: int) -> list[float]:

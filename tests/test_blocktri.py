@@ -48,14 +48,14 @@ def blocks_of(lu, J):
 
 @pytest.fixture(scope="module")
 def pendulum_matrix():
-    from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha
+    from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha, Scales
     from wilberviz.solver.pendulum.params import Parameters
     from wilberviz.solver.pendulum.model import Pendulum
     m = Pendulum(Parameters())
     s = m.system
-    it = GeneralizedAlpha(s, 5e-4, 0.5, force_scale=m.force_scale, length_scale=m.length_scale)
+    it = GeneralizedAlpha(s, 5e-4, 0.5, scales=Scales(m.force_scale, m.length_scale, m.mass_scale))
     st = it.initial_state(0.0, s.q0, np.zeros(s.nq))
-    return it.iteration_matrix(st.t + it.dt, st.q, st.u, st.udot, st.la), it._aa_weight
+    return it.iteration_matrix(st.t + it.dt, st.q, st.u, st.udot, st.la), it.weights()
 
 
 def test_docstring_examples():

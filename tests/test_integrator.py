@@ -9,7 +9,8 @@ import pytest
 import scipy.sparse as sp
 from scipy.integrate import solve_ivp
 
-from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha, StepError, _anderson, parameters
+from wilberviz.solver.solvers.generalized_alpha import (GeneralizedAlpha, NewtonOptions, Scales, StepError, _anderson,
+                                                        halving_control, parameters)
 
 
 class CartesianPendulum:
@@ -23,19 +24,8 @@ class CartesianPendulum:
     def M(self, t, q):
         return sp.identity(2, format="csr") * self.m
 
-    def Mu(self, t, q, a):
-        return self.m * a
-
-    def Mu_q(self, t, q, a):
-        return sp.csr_matrix((2, 2))
-
     def h(self, t, q, u):
         return np.array([0.0, -self.m * self.grav])
-
-    def h_q(self, t, q, u):
-        return sp.csr_matrix((2, 2))
-
-    h_u = h_q
 
     def g(self, t, q):
         return np.array([(q @ q - self.L**2) / (2 * self.L)])
@@ -43,14 +33,16 @@ class CartesianPendulum:
     def g_q(self, t, q):
         return sp.csr_matrix(q[None, :] / self.L)
 
-    def W_la(self, t, q, la):
-        return q / self.L * la[0]
+    def residual(self, t, q, u, a, la):
+        return self.m * a - self.h(t, q, u) - q / self.L * la[0], self.g(t, q)
 
-    def W_la_q(self, t, q, la):
-        return sp.identity(2, format="csr") * (la[0] / self.L)
+    def iteration_matrix(self, t, q, u, a, la, cM, cK, cD):       # K = d(-W la)/dq = -la/L I, D = 0
+        G = self.g_q(t, q)
+        return sp.bmat([[(cM * self.m - cK * la[0] / self.L) * sp.identity(2), -G.T], [G, None]], format="csc")
 
 
 THETA0, T_END = 1.0, 1.0
+SCALES = Scales(force=9.81, length=1.0, mass=1.0)     # the pendulum's weight, length and mass
 
 
 def reference(t_end=T_END, grav=9.81, L=1.0):
@@ -62,7 +54,7 @@ def reference(t_end=T_END, grav=9.81, L=1.0):
 
 def integrate(dt, rho_inf=0.5, t_end=T_END):
     dae = CartesianPendulum()
-    ig = GeneralizedAlpha(dae, dt, rho_inf, force_scale=9.81, length_scale=1.0, qtol=1e-14, rtol=1e-12, gtol=1e-13)
+    ig = GeneralizedAlpha(dae, dt, rho_inf, newton=NewtonOptions(qtol=1e-14, rtol=1e-12, gtol=1e-13), scales=SCALES)
     q0 = np.array([np.sin(THETA0), -np.cos(THETA0)])
     s = ig.initial_state(0.0, q0, np.zeros(2))
     states = [s] + list(ig.integrate(s, t_end))
@@ -119,16 +111,16 @@ def test_stopping_test_estimates_the_error_left():
     # once theta/(1 - theta) |dx| <= qtol (Hairer & Wanner), against the same steps converged to 1e-14
     dae = CartesianPendulum()
     qtol = 1e-8
-    loose = GeneralizedAlpha(dae, 2e-2, 0.5, force_scale=9.81, length_scale=1.0, qtol=qtol, rtol=1e-14, gtol=1e-3,
-                             anderson=0)
-    tight = GeneralizedAlpha(dae, 2e-2, 0.5, force_scale=9.81, length_scale=1.0, qtol=1e-14, rtol=1e-14, gtol=1e-14)
+    loose = GeneralizedAlpha(dae, 2e-2, 0.5, newton=NewtonOptions(qtol=qtol, rtol=1e-14, gtol=1e-3, anderson=0),
+                             scales=SCALES)
+    tight = GeneralizedAlpha(dae, 2e-2, 0.5, newton=NewtonOptions(qtol=1e-14, rtol=1e-14, gtol=1e-14), scales=SCALES)
     s = tight.initial_state(0.0, np.array([np.sin(THETA0), -np.cos(THETA0)]), np.zeros(2))
     errors = []
     for _ in range(50):
         a = loose.step(s)
-        tight._lu = None
+        tight.reset()
         b = tight.step(s)
-        errors.append(np.abs((np.r_[a.udot, a.la] - np.r_[b.udot, b.la]) * loose._aa_weight).max())
+        errors.append(np.abs((np.r_[a.udot, a.la] - np.r_[b.udot, b.la]) * loose.weights()).max())
         s = b
     # the estimate is first order in the variation of theta between iterations: within a factor 2,
     # and it stops early rather than iterating far below the tolerance
@@ -153,7 +145,7 @@ def test_anderson_update_is_the_least_squares_mix():
 
 def test_failed_step_names_time_residual_and_step():
     dae = CartesianPendulum()
-    ig = GeneralizedAlpha(dae, 1e-2, 0.5, max_iter=1, qtol=1e-30, rtol=1e-30, gtol=1e-30)
+    ig = GeneralizedAlpha(dae, 1e-2, 0.5, newton=NewtonOptions(max_iter=1, qtol=1e-30, rtol=1e-30, gtol=1e-30))
     s = ig.initial_state(0.0, np.array([np.sin(THETA0), -np.cos(THETA0)]), np.zeros(2))
     with pytest.raises(StepError, match=r"t = 0\.01 s \(dt = 0\.01 s\).*residual"):
         ig.step(s)
@@ -172,14 +164,14 @@ def test_error_control_splits_steps_and_returns_to_the_nominal_step():
     dt, q0 = 2e-2, np.array([np.sin(THETA0), -np.cos(THETA0)])
 
     def run(tol):
-        ig = GeneralizedAlpha(CartesianPendulum(), dt, 0.5, force_scale=9.81, qtol=1e-14, rtol=1e-12, gtol=1e-13,
-                              error_tolerance=tol)
+        ig = GeneralizedAlpha(CartesianPendulum(), dt, 0.5, newton=NewtonOptions(qtol=1e-14, rtol=1e-12, gtol=1e-13),
+                              scales=SCALES, control=halving_control(tol))
         s = ig.initial_state(0.0, q0, np.zeros(2))
         states, levels, errs = [s], [], []
         for s in ig.integrate(s, T_END):
             errs.append(ig.local_error(states[-1], s))
             states.append(s)
-            levels.append(ig._level)
+            levels.append(ig.control.level)
         return ig, states, levels, errs
 
     free, states, _, errs = run(None)
@@ -197,4 +189,4 @@ def test_error_control_splits_steps_and_returns_to_the_nominal_step():
 
 def test_bad_error_tolerance():
     with pytest.raises(ValueError, match="error_tolerance"):
-        GeneralizedAlpha(CartesianPendulum(), 1e-2, error_tolerance=0.0)
+        halving_control(0.0)

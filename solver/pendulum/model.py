@@ -53,7 +53,9 @@ class Pendulum:
                                      name="bob joint")
         self.parts = [self.beam, self.bob, self.clamp, self.joint]
         self.system = System(self.parts)
-        self.force_scale = (mp.mass + self.beam.mass) * max(p.environment.gravity, 1.0)
+        # the units of the solvers' convergence tests: the whole weight, the coil radius, the whole mass
+        self.mass_scale = mp.mass + self.beam.mass
+        self.force_scale = self.mass_scale * max(p.environment.gravity, 1.0)
         self.length_scale = sp_.coil_radius
 
     def _reference(self, cache: Cache) -> tuple[np.ndarray, FitReport]:

@@ -15,7 +15,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from ..solvers.generalized_alpha import GeneralizedAlpha, State, StepError
+from ..solvers.generalized_alpha import GeneralizedAlpha, Scales, State, StepError, halving_control
 from ..pendulum.model import Z, Pendulum
 from ..solvers.statics import ConvergenceError
 
@@ -154,8 +154,8 @@ class Run:
         else:
             q0 = pulled_down(model, self.equilibrium, settings.displacement, settings.twist)
         self.integrator = GeneralizedAlpha(system, settings.dt, settings.rho_inf,
-                                           force_scale=model.force_scale, length_scale=model.length_scale,
-                                           error_tolerance=settings.error_tolerance if settings.rho_inf < 1 else None)
+                                           scales=Scales(model.force_scale, model.length_scale, model.mass_scale),
+                                           control=halving_control(tol))
         self.state0 = self.integrator.initial_state(0.0, q0, np.zeros(system.nq))
 
     def record(self, s: State) -> tuple[np.ndarray, dict]:
