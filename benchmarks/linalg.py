@@ -1,5 +1,5 @@
 """Figures of the integrator's sparse LU on the pendulum's Newton matrix: BandLU (LAPACK band LU) against
-BlockTriLU (solver.blocktri, compiled block-tridiagonal LU).
+BlockTriLU (wilberviz.solver.solvers.blocktri, compiled block-tridiagonal LU).
 
 Run: python benchmarks/linalg.py [--mid-run] [--repeat 5]
      OPENBLAS_CORETYPE=Haswell python benchmarks/linalg.py     (another LAPACK kernel for BandLU)

@@ -2,7 +2,7 @@ import os
 
 import pytest
 
-# every test solves what it checks: the disk cache of static solutions (solver.cache) is off, also
+# every test solves what it checks: the disk cache of static solutions (wilberviz.solver.pendulum.cache) is off, also
 # for the commands the tests start (tests/test_cache.py tests the cache itself)
 os.environ["WILBERVIZ_CACHE_DIR"] = "off"
 

@@ -6,7 +6,7 @@ from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.discretization.bspline import Mesh
 from wilberviz.solver.parts.joints import BeamNodeFrame, FixedFrame, RigidConnection
 from wilberviz.solver.parts.loads import NodeLoad
-from wilberviz.solver.discretization.reference import fit_reference, straight_line
+from wilberviz.solver.parts.reference import fit_reference, straight_line
 from wilberviz.solver.solvers.statics import StaticSolver
 from wilberviz.solver.system import System
 

@@ -1,4 +1,4 @@
-"""The block-tridiagonal LU (solver.blocktri) against dense solves: the pendulum's Newton matrix,
+"""The block-tridiagonal LU (wilberviz.solver.solvers.blocktri) against dense solves: the pendulum's Newton matrix,
 shuffled block-banded and saddle-point matrices, pivoting across block rows, single precision and its
 fallback, singular matrices, refactoring, and patterns that are not block banded."""
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.discretization.bspline import Mesh
-from wilberviz.solver.discretization.reference import fit_reference, helix
+from wilberviz.solver.parts.reference import fit_reference, helix
 from wilberviz.solver.parts.rigid_body import cardan_matrix
 from wilberviz.solver.system import System
 

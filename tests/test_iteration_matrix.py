@@ -15,7 +15,7 @@ from wilberviz.solver.parts.joints import BeamNodeFrame, BodyFrame, FixedFrame, 
 from wilberviz.solver.parts.loads import BodyLoad, NodeLoad
 from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.pendulum.model import Pendulum
-from wilberviz.solver.discretization.reference import fit_reference, helix
+from wilberviz.solver.parts.reference import fit_reference, helix
 from wilberviz.solver.parts.rigid_body import RigidBodyCardan
 from wilberviz.solver.system import Part, System
 

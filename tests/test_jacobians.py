@@ -11,7 +11,7 @@ from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.discretization.bspline import Mesh
 from wilberviz.solver.parts.joints import BeamNodeFrame, BodyFrame, FixedFrame, RigidConnection
 from wilberviz.solver.parts.loads import BodyLoad, NodeLoad
-from wilberviz.solver.discretization.reference import fit_reference, helix
+from wilberviz.solver.parts.reference import fit_reference, helix
 from wilberviz.solver.parts.rigid_body import RigidBodyCardan, cardan_matrix
 from wilberviz.solver.system import System
 

@@ -65,7 +65,7 @@ def info(
 ) -> None:
     """Print the model card: sizes, bob, static equilibrium, tangent stiffnesses, tuning."""
     params = build_parameters(config, eccentricity, elements)
-    from wilberviz.solver.pendulum.model import model_card
+    from wilberviz.solver.pendulum.model_card import model_card
     from wilberviz.solver.solvers.statics import ConvergenceError
 
     try:

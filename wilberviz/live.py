@@ -72,7 +72,7 @@ class LiveSettings:
 
 
 class Statics:
-    """Static equilibria and tunings, computed once per :func:`solver.pendulum.statics_key` (thread safe):
+    """Static equilibria and tunings, computed once per :func:`wilberviz.solver.pendulum.model.statics_key` (thread safe):
     moving the nuts does not change the equilibrium, so a restart after the slider needs no static solve."""
 
     def __init__(self):

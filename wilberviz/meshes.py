@@ -1,6 +1,6 @@
 """Geometry for viewers: the bob's mesh (trimesh), the clamp block, and the spring's centreline.
 
-The bob's parts come from :func:`solver.bob.solids` (the same geometry its mass properties use), in
+The bob's parts come from :func:`wilberviz.solver.pendulum.bob.solids` (the same geometry its mass properties use), in
 its body frame (origin at the centre of mass, axis 3 the cylinder axis).
 """
 

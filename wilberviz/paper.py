@@ -11,7 +11,7 @@ import numpy as np
 from wilberviz.solver.studies.analysis import beat_summary
 from wilberviz.solver.pendulum.bob import mass_properties
 from wilberviz.solver.pendulum.params import Parameters
-from wilberviz.solver.pendulum.model import model_card
+from wilberviz.solver.pendulum.model_card import model_card
 from wilberviz.solver.studies.simulation import Run, RunSettings, collect
 
 from .progress import Progress

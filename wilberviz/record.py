@@ -49,7 +49,7 @@ def blueprint() -> rrb.Blueprint:
 
 
 class RrdLogger:
-    """Writes frames of a run to ``path``; usable as ``on_frame`` of :func:`solver.simulation.collect`."""
+    """Writes frames of a run to ``path``; usable as ``on_frame`` of :func:`wilberviz.solver.studies.simulation.collect`."""
 
     def __init__(self, path: Path, model, settings: RunSettings, z_equilibrium: float, alpha_equilibrium: float = 0.0):
         self.path = Path(path)

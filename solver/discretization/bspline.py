@@ -117,7 +117,7 @@ class Mesh:
         That is nbasis - 1 points: as many as the coefficients of a derivative r' of the spline, so
         strains of r' sampled there have no spurious (hourglass) modes, yet impose only about one
         condition per control point and field: used for the axial and shear strains, it keeps the
-        Timoshenko beam free of membrane and shear locking (see :mod:`solver.beam`).
+        Timoshenko beam free of membrane and shear locking (see :mod:`wilberviz.solver.parts.beam`).
         """
         ne, extra = self.elements, self.degree - 1
         points = np.ones(ne, dtype=int)

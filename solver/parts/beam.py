@@ -12,7 +12,7 @@ Locking. With the full (p+1)-point Gauss rule the axial and shear terms of a coi
 (6.4 elements per turn, 56 degrees of arc each) lock: at 128 elements the spring's torsional
 stiffness comes out 2.07 times the open-coil value (it needs 512 elements to converge). The
 axial and shear energy (the Gamma_i terms) is therefore integrated with
-:meth:`solver.bspline.Mesh.reduced_rule` - one point per element and p - 1 more in the end
+:meth:`wilberviz.solver.discretization.bspline.Mesh.reduced_rule` - one point per element and p - 1 more in the end
 elements, as many points as r' has coefficients: near the Kirchhoff limit the Gamma conditions then
 number about three per control point, the count that leaves the bending modes free, and none of
 r's modes escapes them (with one point per element alone, two hourglass modes free the bob and the
@@ -27,7 +27,7 @@ jumps tenfold and Newton fails even at dt / 8. ``stabilization`` = eps therefore
 the axial and shear energy onto the full rule, ``W_Gamma = (1 - eps) W_reduced + eps W_full``: the
 drift then costs eps EA, which puts it far above 1/dt, where rho_inf damps it, at the price of a
 stiffening of about eps times the full rule's locking (eps = 0.01, the default of
-:class:`solver.params.Discretization`: torsional stiffness +1.4 % against the open-coil value).
+:class:`wilberviz.solver.pendulum.params.Discretization`: torsional stiffness +1.4 % against the open-coil value).
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ class DirectorBeam(Part):
     """Director beam on a B-spline mesh; its reference (stress-free) state is ``Q0``.
 
     ``Q0`` is (nbasis, 12): control points [r, d1, d2, d3], which must satisfy the weak
-    orthonormality constraints (see :func:`solver.reference.project_directors`).
+    orthonormality constraints (see :func:`wilberviz.solver.parts.reference.project_directors`).
     ``gravity`` is the acceleration vector acting on the wire [m/s^2].
     """
 
@@ -209,7 +209,7 @@ class DirectorBeam(Part):
 
     def residual(self, t, q, u, a, la, load: float = 1.0):
         """M a - f_int - load f_grav - W la and g in one compiled pass
-        (:func:`solver._beam_kernels.residual_forces`; the Part default calls five functions)."""
+        (:func:`wilberviz.solver.parts._beam_kernels.residual_forces`; the Part default calls five functions)."""
         f, g, _ = kern.residual_forces(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof,
                                        *self._energy_rule, self._n_ortho, self.nq, self.nla)
         R = self._M_csr @ a
@@ -223,7 +223,7 @@ class DirectorBeam(Part):
         return self._pat_qq[0], self._pat_qq[1], Ke.ravel()
 
     def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0):
-        """The Newton matrix's beam share in one compiled pass (:func:`solver._beam_kernels.iteration_blocks`):
+        """The Newton matrix's beam share in one compiled pass (:func:`wilberviz.solver.parts._beam_kernels.iteration_blocks`):
         the single term ``cM M + cK (K - d(W la)/dq)`` as control-point blocks and g_q's nonzeros
         (without the structural zeros of g_q's element blocks: g never reads r), in buffers the next
         call overwrites (the beam's h_u and f_load_q vanish, its Mu_q too: M is constant)."""

@@ -3,7 +3,7 @@ earlier one solved: the equilibrium under gravity (a load-stepping continuation,
 the tangent stiffnesses at it (four more static solves).
 
 An entry's key is a hash of what the solution depends on (the caller's key, e.g.
-:func:`solver.pendulum.statics_key`) and of the source code of this package, so that any change of
+:func:`wilberviz.solver.pendulum.model.statics_key`) and of the source code of this package, so that any change of
 the physics code makes new entries. The directory is ``$WILBERVIZ_CACHE_DIR``, by default
 ``~/.cache/wilberviz``; ``WILBERVIZ_CACHE_DIR=off`` disables the cache. A missing, unreadable or
 unwritable cache is never an error: the solution is then computed.

@@ -1,4 +1,4 @@
-"""Block-tridiagonal LU with partial pivoting, compiled with numba: a drop-in for :class:`solver.linalg.BandLU`.
+"""Block-tridiagonal LU with partial pivoting, compiled with numba: a drop-in for :class:`wilberviz.solver.solvers.linalg.BandLU`.
 
 The breadth-first level sets of a sparsity pattern (of its symmetrized graph, from a pseudo-peripheral
 node as in reverse Cuthill-McKee) couple each level only to its two neighbours, so ordered level by
@@ -15,7 +15,7 @@ them, which a solve - bound by reading them - takes at twice the speed of the sc
 is called: the speed is the compiled code's, the same on every host, where OpenBLAS's band kernels
 vary fourfold between hosts of one machine kind. On the pendulum's matrix (a host whose LAPACK band LU
 is fast) a factorization takes 0.65 (float64) and 0.75 (float32) of BandLU's time, a solve half of
-it. Single precision and its refinement check are BandLU's (see :mod:`solver.linalg`). A pattern
+it. Single precision and its refinement check are BandLU's (see :mod:`wilberviz.solver.solvers.linalg`). A pattern
 whose blocks do not pay (a block over ``max_block`` unknowns, or more than ``max_flop_ratio`` times
 the band LU's multiply-adds, e.g. a thin band) is handed to a BandLU.
 """
@@ -670,7 +670,7 @@ def _solve(b, perm, F, B, rspan, dinv, ipiv, meta, nblocks):
 
 class BlockTriLU:
     """LU of sparse matrices that share one pattern, block tridiagonal in a level ordering: ``factor(J)``
-    then ``solve(b)``, the interface of :class:`solver.linalg.BandLU`.
+    then ``solve(b)``, the interface of :class:`wilberviz.solver.solvers.linalg.BandLU`.
 
     The ordering, the blocks and the map from ``J.data`` (CSC, sorted indices) into the block rows are
     rebuilt only when the pattern changes. A singular matrix raises RuntimeError. ``banded`` is False
@@ -804,7 +804,7 @@ class BlockTriLU:
 
     def factor(self, J: sp.spmatrix, single: bool = False) -> None:
         """Factor J (see the class docstring); ``single``: in float32 where its check passes (module
-        docstring of :mod:`solver.linalg`)."""
+        docstring of :mod:`wilberviz.solver.solvers.linalg`)."""
         if not (sp.issparse(J) and J.format == "csc"):
             J = sp.csc_matrix(J)
         if J.indices is not self._seen:

@@ -3,7 +3,7 @@
     m z'' + k z + K theta = 0,     I theta'' + delta theta + K z = 0
 
 with k, delta and K = K_z_theta the tangent stiffnesses of the loaded spring at the bob (identified
-from the FE model, :func:`solver.pendulum.tuning`), and m, I the bob's mass and axial inertia plus a
+from the FE model, :func:`wilberviz.solver.pendulum.model.tuning`), and m, I the bob's mass and axial inertia plus a
 third of the spring's own mass and axial inertia (the classical effective additions of a spring whose
 displacement grows linearly along it).
 
@@ -99,8 +99,8 @@ class LumpedModel:
 
 
 def identify(model, tune) -> LumpedModel:
-    """The lumped model of an FE ``model`` (a :class:`solver.pendulum.Pendulum`) from its tangent
-    stiffnesses ``tune`` (:func:`solver.pendulum.tuning`) and a third of the wire's mass and inertia."""
+    """The lumped model of an FE ``model`` (a :class:`wilberviz.solver.pendulum.model.Pendulum`) from its tangent
+    stiffnesses ``tune`` (:func:`wilberviz.solver.pendulum.model.tuning`) and a third of the wire's mass and inertia."""
     mp = model.mass_properties
     m_wire = model.beam.mass
     R = model.params.spring.coil_radius
