@@ -23,15 +23,16 @@ def _numba_functions() -> dict[tuple, str]:
     import pkgutil
 
     import numba.core.registry
-    import solver
+
+    import wilberviz.solver as solver
 
     out = {}
-    for info in pkgutil.iter_modules(solver.__path__):
-        mod = importlib.import_module(f"solver.{info.name}")
+    for info in pkgutil.walk_packages(solver.__path__, "wilberviz.solver."):
+        mod = importlib.import_module(info.name)
         for obj in vars(mod).values():
             if isinstance(obj, numba.core.registry.CPUDispatcher):
                 c = obj.py_func.__code__
-                out[(c.co_filename, c.co_firstlineno, c.co_name)] = info.name
+                out[(c.co_filename, c.co_firstlineno, c.co_name)] = info.name.rsplit(".", 1)[-1]
     return out
 
 

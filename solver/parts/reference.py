@@ -17,7 +17,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .bspline import Mesh
+from ..discretization.bspline import Mesh
+from ._beam_kernels import ortho_constraints
+from .beam import CrossSection, DirectorBeam
 
 CurveFrame = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
@@ -66,8 +68,6 @@ class FitReport:
 
 def project_directors(mesh: Mesh, Q: np.ndarray, tol: float = 1e-14, max_iter: int = 20) -> tuple[np.ndarray, int]:
     """Nearest director control points (least squares) that satisfy the weak constraints (4)."""
-    from ..parts.beam import CrossSection, DirectorBeam
-
     beam = DirectorBeam(mesh, CrossSection.circular(1e-3, 1.0, 1.0, 1.0), Q)
     q_fit = beam.q0.copy()
     q = q_fit.copy()
@@ -107,8 +107,6 @@ def fit_reference(mesh: Mesh, curve: CurveFrame, samples_per_element: int = 10) 
     vals = mesh.evaluate(Q, xf)
     e_r = np.linalg.norm(vals[:, 0:3] - r_f, axis=1).max()
     e_d = max(np.linalg.norm(vals[:, 3 + 3 * i:6 + 3 * i] - D_f[:, :, i], axis=1).max() for i in range(3))
-    from ..parts._beam_kernels import ortho_constraints
-
     eldof = (12 * mesh.elnodes[:, :, None] + np.arange(12)).reshape(mesh.elements, -1)
     g = ortho_constraints(np.ascontiguousarray(Q.ravel()), eldof, mesh.N, mesh.w, 6 * mesh.nbasis)
     return Q, FitReport(float(e_r), float(e_d), float(np.abs(g).max()), iters)

@@ -8,8 +8,6 @@ vertical; both ends are rigid connections that keep the reference relative pose.
 
 from __future__ import annotations
 
-import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +18,7 @@ from ..discretization.bspline import Mesh
 from .cache import Cache
 from ..parts.joints import BeamNodeFrame, BodyFrame, FixedFrame, PrescribedCoordinates, RigidConnection
 from .params import Parameters
-from ..discretization.reference import FitReport, fit_reference, helix
+from ..parts.reference import FitReport, fit_reference, helix
 from ..parts.rigid_body import RigidBodyCardan
 from ..solvers.statics import StaticSolver, StaticState
 from ..system import System
@@ -59,7 +57,7 @@ class Pendulum:
         self.length_scale = sp_.coil_radius
 
     def _reference(self, cache: Cache) -> tuple[np.ndarray, FitReport]:
-        """The least-squares fit of the reference helix (:func:`solver.reference.fit_reference`),
+        """The least-squares fit of the reference helix (:func:`wilberviz.solver.parts.reference.fit_reference`),
         kept in ``cache`` under the spring's and the mesh's parameters."""
         sp_, key = self.params.spring, (self.params.spring, self.params.discretization)
         hit = cache.load("reference", key)
@@ -90,7 +88,7 @@ class Pendulum:
     # -- static states -------------------------------------------------------------------------
     def static_equilibrium(self, cache: Cache | None = None) -> StaticState:
         """Load stepping from the unloaded helix to full gravity; kept in ``cache`` (by default
-        :meth:`solver.cache.Cache.default`) under :func:`statics_key`."""
+        :meth:`wilberviz.solver.pendulum.cache.Cache.default`) under :func:`statics_key`."""
         cache = Cache.default() if cache is None else cache
         key = statics_key(self.params)
         hit = cache.load("equilibrium", key)
@@ -127,7 +125,7 @@ class Pendulum:
 def tangent_stiffness(model: Pendulum, eq: StaticState, hz: float = 1e-4, ha: float = 1e-3,
                       cache: Cache | None = None) -> np.ndarray:
     """[[d2V/dz2, d2V/dz da], [., d2V/da2]] at ``eq`` by central differences of the holding forces
-    (four static solves), kept in ``cache`` (by default :meth:`solver.cache.Cache.default`)."""
+    (four static solves), kept in ``cache`` (by default :meth:`wilberviz.solver.pendulum.cache.Cache.default`)."""
     cache = Cache.default() if cache is None else cache
     key = (statics_key(model.params), eq.q.tobytes(), hz, ha)
     hit = cache.load("tangent", key)
@@ -173,69 +171,3 @@ def tuning(model: Pendulum, eq: StaticState) -> Tuning:
     I_tune = delta * model.mass_properties.mass / k
     return Tuning(k, delta, coupling, float(abs(Kt[0, 1] - Kt[1, 0]) / max(abs(coupling), 1e-300)), I_tune,
                   eccentricity_for_inertia(model.params.bob, I_tune))
-
-
-@dataclass
-class ModelCard:
-    unknowns_q: int
-    unknowns_lambda: int
-    bob_mass_kg: float
-    bob_inertia_kgm2: list
-    eccentricity_mm: float
-    static_stretch_m: float
-    static_twist_rad: float
-    axial_stiffness_N_per_m: float
-    torsional_stiffness_Nm_per_rad: float
-    coupling_N: float
-    vertical_frequency_hz: float
-    torsional_frequency_hz: float
-    tuning_inertia_kgm2: float
-    tuning_eccentricity_mm: float | None
-    seconds: float
-    # further figures for the human-readable card (not part of the JSON contract)
-    fit: FitReport | None = None
-    wire_length_m: float = 0.0
-    wire_mass_kg: float = 0.0
-    equilibrium_residual_N: float = 0.0
-    constraint_residual: float = 0.0
-    load_steps: int = 0
-    newton_iterations: int = 0
-    coupling_asymmetry: float = 0.0
-
-    JSON_KEYS = ("unknowns_q", "unknowns_lambda", "bob_mass_kg", "bob_inertia_kgm2", "eccentricity_mm",
-                 "static_stretch_m", "static_twist_rad", "axial_stiffness_N_per_m",
-                 "torsional_stiffness_Nm_per_rad", "coupling_N", "vertical_frequency_hz",
-                 "torsional_frequency_hz", "tuning_inertia_kgm2", "tuning_eccentricity_mm", "seconds")
-
-    def to_json(self) -> dict:
-        return {k: getattr(self, k) for k in self.JSON_KEYS}
-
-
-def model_card(params: Parameters | None = None) -> tuple[ModelCard, Pendulum, StaticState]:
-    """Everything ``wilberviz info`` reports: sizes, bob, static state, tangent stiffnesses, tuning."""
-    t0 = time.perf_counter()
-    model = Pendulum(params)
-    p = model.params
-    eq = model.static_equilibrium()
-    qb0, qb = model.bob_coordinates(model.system.q0), model.bob_coordinates(eq.q)
-    tune = tuning(model, eq)
-    k, delta, coupling = tune.k, tune.delta, tune.coupling
-    m = model.mass_properties.mass
-    I_zz = model.mass_properties.Theta[2, 2]
-    I_tune, e_tune = tune.inertia_zz, tune.eccentricity
-    card = ModelCard(
-        unknowns_q=model.system.nq, unknowns_lambda=model.system.nla,
-        bob_mass_kg=m, bob_inertia_kgm2=model.mass_properties.principal_moments,
-        eccentricity_mm=p.bob.eccentricity * 1e3,
-        static_stretch_m=float(qb0[Z] - qb[Z]), static_twist_rad=float(qb[ALPHA] - qb0[ALPHA]),
-        axial_stiffness_N_per_m=float(k), torsional_stiffness_Nm_per_rad=float(delta), coupling_N=float(coupling),
-        vertical_frequency_hz=math.sqrt(k / m) / (2 * math.pi),
-        torsional_frequency_hz=math.sqrt(delta / I_zz) / (2 * math.pi),
-        tuning_inertia_kgm2=float(I_tune), tuning_eccentricity_mm=None if e_tune is None else e_tune * 1e3,
-        seconds=0.0, fit=model.fit, wire_length_m=p.spring.wire_length, wire_mass_kg=model.beam.mass,
-        equilibrium_residual_N=eq.force_residual, constraint_residual=eq.constraint_residual,
-        load_steps=eq.load_steps, newton_iterations=eq.iterations,
-        coupling_asymmetry=tune.coupling_asymmetry,
-    )
-    card.seconds = time.perf_counter() - t0
-    return card, model, eq

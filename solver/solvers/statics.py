@@ -9,14 +9,16 @@ are divided by a reference length.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .blocktri import BlockTriLU
-from ..system import System
+
+if TYPE_CHECKING:                       # the statics see a system through its functions only
+    from ..system import System
 
 
 class ConvergenceError(RuntimeError):
@@ -42,7 +44,7 @@ def kkt_solve(K: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
 
 class _KKTSolver:
     """The Newton matrices of one static solve share a pattern: the block-tridiagonal LU of the
-    integrator (:class:`solver.blocktri.BlockTriLU`, double precision, partial pivoting; the
+    integrator (:class:`wilberviz.solver.solvers.blocktri.BlockTriLU`, double precision, partial pivoting; the
     ordering is computed once), 2.5 ms a factorization against SuperLU's 16 ms; SuperLU where it
     finds the matrix singular."""
 

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from ..pendulum.model import ALPHA, Z, Pendulum
+from ..pendulum.model import ALPHA, Z, Pendulum, tuning
+from .lumped import identify
 from ..solvers.statics import StaticState
 
 
@@ -105,9 +106,6 @@ def bounce_twist_pair(modes: list[Mode]) -> tuple[Mode, Mode]:
 def sweep(params, eccentricities, count: int = 6, progress=None) -> list[dict]:
     """Bounce-twist frequencies against e from the FE linearization and from the lumped model (one
     equilibrium, one stiffness: only the bob's inertia changes with e)."""
-    from .lumped import identify
-    from ..pendulum.model import tuning
-
     model = Pendulum(params)
     eq = model.static_equilibrium()
     lin = Linearization(model, eq)
