@@ -32,6 +32,7 @@ def gravity_work(traj):
     return Eg[0] - Eg.min()
 
 
+@pytest.mark.slow
 def test_no_dissipation_at_rho_inf_one_conserves_energy(model):
     # 2 s of the lecture start (pulled down 30 mm from the equilibrium). The undamped scheme does not
     # survive the paper's release: there the spring's highest modes, which rho_inf < 1 damps, grow
@@ -78,6 +79,7 @@ def test_mean_height_is_the_static_equilibrium(paper_2s):
     assert abs(mean - paper_2s.z_equilibrium) < 0.03 * stretch
 
 
+@pytest.mark.slow
 def test_halving_dt_changes_the_trajectory_little(paper_2s, paper_2s_coarse):
     fine, coarse = paper_2s, paper_2s_coarse
     z_f, z_c = fine.column("z")[::2], coarse.column("z")
@@ -90,6 +92,7 @@ def test_halving_dt_changes_the_trajectory_little(paper_2s, paper_2s_coarse):
     assert da < 5e-3
 
 
+@pytest.mark.slow
 def test_small_swing_has_the_linearized_frequencies(paper_card):
     card, model, eq = paper_card
     traj = simulate(model, RunSettings(t_end=12.0, dt=2e-3, rho_inf=0.5, start="equilibrium", displacement=5e-3))
@@ -109,6 +112,7 @@ def test_small_swing_has_the_linearized_frequencies(paper_card):
     assert np.all(np.abs(w_fit / w_fe - 1) < 0.01), (w_fit, w_fe)
 
 
+@pytest.mark.slow
 def test_linear_solvers_land_on_the_same_steps(model):
     # 400 steps of the paper's release with the Newton solves by the block-tridiagonal LU in float32
     # (the default) and float64, and by the band LU (the earlier solver) in float32, each against the

@@ -76,6 +76,7 @@ def test_fe_linearization_matches_the_lumped_model_and_classifies_the_modes(pape
     assert lo.bounce_share > lo.twist_share and hi.twist_share > hi.bounce_share   # paper e: twist above
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", [0, 1])
 def test_a_run_launched_along_a_normal_mode_stays_in_it(paper_card, lumped, which):
     """Released along a mode shape, the pendulum bounces and twists without exchanging energy:
@@ -110,6 +111,7 @@ def test_bad_sweep_ranges_are_one_line_errors(tmp_path, arg, words):
     assert len(lines) == 1 and words in lines[0] and "--eccentricity" in lines[0], r.stderr
 
 
+@pytest.mark.slow
 def test_modes_cli_json_and_bad_input():
     import json
 

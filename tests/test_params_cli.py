@@ -58,6 +58,7 @@ def test_bad_config_file_is_one_line_with_exit_code_2(tmp_path):
     assert r.returncode == 2 and "does not exist" in r.stderr
 
 
+@pytest.mark.slow
 def test_info_json_has_the_model_card_keys():
     r = run("info", "--json")
     assert r.returncode == 0, r.stderr

@@ -73,6 +73,7 @@ def test_rrd_verify_accepts_the_file(recorded):
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.slow
 def test_ctrl_c_leaves_a_readable_file(tmp_path):
     path = tmp_path / "interrupted.rrd"
     proc = subprocess.Popen([sys.executable, "-m", "wilberviz.cli", "record", "--out", str(path), "--t-end", "20"],

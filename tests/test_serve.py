@@ -39,6 +39,7 @@ def play(session, seconds, wall_step=0.05, rate=4.0):
     return out
 
 
+@pytest.mark.slow
 def test_frames_arrive_in_time_order_and_a_restart_discards_the_old_run(statics):
     s = LiveSession(PARAMS, LiveSettings(eccentricity=PARAMS.bob.eccentricity, displacement=0.02), statics)
     try:
@@ -76,6 +77,7 @@ def test_the_pulled_down_start_is_solved_once_for_every_eccentricity():
     assert own.start_q(m1, LiveSettings(eccentricity=0.009, start="unloaded")) is None
 
 
+@pytest.mark.slow
 def test_the_clock_never_runs_past_the_newest_finished_frame(statics):
     s = LiveSession(PARAMS, LiveSettings(eccentricity=PARAMS.bob.eccentricity), statics)
     try:
@@ -110,6 +112,7 @@ def test_bad_live_settings_are_refused_and_keep_the_run(statics):
         s.stop()
 
 
+@pytest.mark.slow
 def test_a_failing_solve_reports_and_keeps_the_last_good_state(statics, monkeypatch):
     original = GeneralizedAlpha.step
 
@@ -167,6 +170,7 @@ def test_app_serves_restarts_and_frees_its_port_on_stop(statics):
         s.close()
 
 
+@pytest.mark.slow
 def test_record_toggle_writes_the_frames_being_shown(tmp_path, statics):
     from test_record import read
 
