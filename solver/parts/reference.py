@@ -1,7 +1,7 @@
 """Reference configurations: least-squares B-spline fits of a curve and its frame (paper, after
 eq. (1)), projected onto the weak orthonormality constraints (eq. (4)) so the reference is exact.
 
->>> from solver.bspline import Mesh
+>>> from wilberviz.solver.discretization.bspline import Mesh
 >>> mesh = Mesh(8)
 >>> Q, rep = fit_reference(mesh, straight_line(1.0))
 >>> rep.centreline_error < 1e-12 and rep.constraint_residual < 1e-12

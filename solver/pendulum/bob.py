@@ -3,7 +3,7 @@
 Body frame: origin at the cylinder's centre (which is the centre of mass, by symmetry), axis 3 the
 cylinder axis; the four screws point along +-axis 1 and +-axis 2 in the mid-plane.
 
->>> from solver.params import Bob
+>>> from wilberviz.solver.pendulum.params import Bob
 >>> mp = mass_properties(Bob())
 >>> round(mp.mass, 3)
 0.469

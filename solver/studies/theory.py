@@ -16,7 +16,7 @@ EI = E pi d^4/64, GJ = G pi d^4/32.
 In the pendulum the bob hangs at the end where the azimuth starts, so its height is z = -x + const
 and its first Cardan angle alpha = -(Phi - Phi0); d^2U/dz dalpha = d^2U/dx dPhi.
 
->>> from solver.params import Spring
+>>> from wilberviz.solver.pendulum.params import Spring
 >>> round(close_coiled(Spring())[0], 2)
 15.54
 """
