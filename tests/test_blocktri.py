@@ -176,21 +176,6 @@ def test_single_precision_refinement_check_and_its_fallback():
     assert rel_err(lu.solve(b), np.linalg.solve(Ad, b)) <= 1e-11
 
 
-def test_single_precision_is_judged_in_the_callers_weighted_norm():
-    # x = (1, 1e8): in float32 the small component is lost; weighted by (1e8, 1) that fails the check
-    A = sp.csc_matrix(np.array([[1.0, 1.0], [0.0, 1e-8]]))
-    b = np.array([1e8 + 1, 1.0])
-    lu = BlockTriLU()
-    lu.factor(A, single=True)
-    lu.solve(b)
-    assert lu.solving_in_single and lu.single_error < 1e-6
-    lu = BlockTriLU(weights=np.array([1e8, 1.0]))
-    lu.factor(A, single=True)
-    for _ in range(2):
-        assert np.abs(lu.solve(b) - [1.0, 1e8]).max() <= 1e-7
-    assert not lu.solving_in_single and lu.single_error > lu.single_tolerance
-
-
 def test_exactly_singular_matrix_is_an_error():
     A = sp.csc_matrix(np.array([[1.0, 2.0, 0.0], [2.0, 4.0, 0.0], [0.0, 0.0, 1.0]]))
     for single in (False, True):

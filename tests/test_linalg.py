@@ -5,6 +5,7 @@ import pytest
 import scipy.sparse as sp
 
 from matrices import chain_kkt
+from wilberviz.solver.solvers.blocktri import BlockTriLU
 from wilberviz.solver.solvers.linalg import BandLU, band_ordering, bandwidths
 
 
@@ -79,18 +80,19 @@ def test_single_precision_where_its_refinement_check_passes():
     assert not lu.solving_in_single and np.isnan(lu.single_error)
 
 
-def test_single_precision_is_judged_in_the_callers_weighted_norm():
+@pytest.mark.parametrize("LU", [BandLU, BlockTriLU])
+def test_single_precision_is_judged_in_the_callers_weighted_norm(LU):
     # x = (1, 1e8): in float32 the small component is lost (b1 = 1e8 + 1 rounds to 1e8). Unweighted
     # that is a 1e-8 relative error, and single precision is kept; weighted by (1e8, 1) - the
     # small component matters as much as the large one - the matrix is factored again in double
     # precision, and the solves are exact.
     A = sp.csc_matrix(np.array([[1.0, 1.0], [0.0, 1e-8]]))
     b = np.array([1e8 + 1, 1.0])
-    lu = BandLU()
+    lu = LU()
     lu.factor(A, single=True)
     lu.solve(b)
     assert lu.solving_in_single and lu.single_error < 1e-6
-    lu = BandLU(weights=np.array([1e8, 1.0]))
+    lu = LU(weights=np.array([1e8, 1.0]))
     lu.factor(A, single=True)
     for _ in range(2):
         # double precision: exact to rounding (1e-16 relative to 1e8)

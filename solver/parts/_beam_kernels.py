@@ -236,18 +236,30 @@ def ortho_constraints(q, eldof, N, w, nla):
     for e in range(ne):
         for gp in range(ng):
             Ng = N[e, gp]
-            d[:, :] = 0.0
-            for a in range(nn):
-                o = eldof[e, 12 * a]
-                for i in range(3):
-                    for x in range(3):
-                        d[i, x] += Ng[a] * q[o + 3 + 3 * i + x]
-            for p in range(6):
-                i, j = PAIRS[p, 0], PAIRS[p, 1]
-                v = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2] - (1.0 if i == j else 0.0)
-                for a in range(nn):
-                    g[6 * (e + a) + p] += w[e, gp] * Ng[a] * v
+            _directors_at(q, eldof, e, Ng, nn, d)
+            _add_constraint_point(g, e, Ng, nn, w[e, gp], d)
     return g
+
+
+@nb.njit(cache=True, inline="always")
+def _directors_at(q, eldof, e, Ng, nn, d):
+    """d[i] = d_i at a Gauss point of element e with basis values Ng (d is overwritten)."""
+    d[:, :] = 0.0
+    for a in range(nn):
+        o = eldof[e, 12 * a]
+        for i in range(3):
+            for x in range(3):
+                d[i, x] += Ng[a] * q[o + 3 + 3 * i + x]
+
+
+@nb.njit(cache=True, inline="always")
+def _add_constraint_point(g, e, Ng, nn, wg, d):
+    """A Gauss point's share of eq. (4): g[6A + p] += wg N_A (d_i . d_j - delta_ij), A = e + a."""
+    for p in range(6):
+        i, j = PAIRS[p, 0], PAIRS[p, 1]
+        v = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2] - (1.0 if i == j else 0.0)
+        for a in range(nn):
+            g[6 * (e + a) + p] += wg * Ng[a] * v
 
 
 @nb.njit(cache=True, nogil=True)
@@ -303,17 +315,8 @@ def ortho_forces(q, la, eldof, N, w, nq, nla):
         for gp in range(ng):
             Ng = N[e, gp]
             wg = w[e, gp]
-            d[:, :] = 0.0
-            for a in range(nn):
-                o = eldof[e, 12 * a]
-                for i in range(3):
-                    for x in range(3):
-                        d[i, x] += Ng[a] * q[o + 3 + 3 * i + x]
-            for p in range(6):
-                i, j = PAIRS[p, 0], PAIRS[p, 1]
-                v = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2] - (1.0 if i == j else 0.0)
-                for a in range(nn):
-                    gv[6 * (e + a) + p] += wg * Ng[a] * v
+            _directors_at(q, eldof, e, Ng, nn, d)
+            _add_constraint_point(gv, e, Ng, nn, wg, d)
             L = _multiplier_fields(lae, Ng, nn)
             for b in range(nn):
                 o = eldof[e, 12 * b]

@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .linalg import BandLU, band_ordering, bandwidths, checked_first_solve, single_threaded_blas
+from .linalg import BandLU, PatternLU, band_ordering, bandwidths
 
 # LLVM may reorder sums and contract to FMA, but must keep NaN and inf (no 'nnan'/'ninf'): an exactly
 # zero pivot is tested exactly, and a NaN in J reaches the solution.
@@ -668,7 +668,7 @@ def _solve(b, perm, F, B, rspan, dinv, ipiv, meta, nblocks):
 # ---------------------------------------------------------------------------------------------------
 
 
-class BlockTriLU:
+class BlockTriLU(PatternLU):
     """LU of sparse matrices that share one pattern, block tridiagonal in a level ordering: ``factor(J)``
     then ``solve(b)``, the interface of :class:`wilberviz.solver.solvers.linalg.BandLU`.
 
@@ -689,16 +689,8 @@ class BlockTriLU:
     max_flop_ratio = 2.0     # more dense multiply-adds than this times the band LU's: the pattern goes to BandLU
 
     def __init__(self, weights: np.ndarray | None = None, single_tolerance: float = 0.05):
-        single_threaded_blas()         # as BandLU: a second BLAS thread spins on the app's GUI core
-        self.weights = weights
-        self.single_tolerance = single_tolerance
-        self._indptr = self._indices = None
-        self._seen = None          # the index array of the last matrix (assemblers reuse theirs)
-        self._J = None
+        super().__init__(weights, single_tolerance)
         self._lu = None
-        self._check = False               # the next solve checks the float32 factors
-        self._single = False              # (solving_in_single, single_error of the block LU)
-        self._single_error = np.nan
         self.fallback = None
         self.banded = True
         self._perm = None
@@ -792,28 +784,12 @@ class BlockTriLU:
                                    np.zeros(nf, dtype), np.zeros(nb, dtype))
         return self._arrays[dtype]
 
-    def _same_pattern(self, J: sp.csc_matrix) -> bool:
-        if self._indptr is None:
-            return False
-        if J.indices is self._seen:
-            return True
-        return (len(J.indptr) == len(self._indptr) and J.nnz == len(self._indices)
-                and np.array_equal(J.indptr, self._indptr) and np.array_equal(J.indices, self._indices))
-
     # -- factor and solve --------------------------------------------------------------------------
 
     def factor(self, J: sp.spmatrix, single: bool = False) -> None:
         """Factor J (see the class docstring); ``single``: in float32 where its check passes (module
         docstring of :mod:`wilberviz.solver.solvers.linalg`)."""
-        if not (sp.issparse(J) and J.format == "csc"):
-            J = sp.csc_matrix(J)
-        if J.indices is not self._seen:
-            J.sort_indices()
-        if not self._same_pattern(J):
-            self._prepare(J)
-        self._seen = J.indices
-        self._J = J
-        self._single, self._single_error, self._check = False, np.nan, False
+        J = self._take(J)
         if not self.banded:
             self.fallback.factor(J, single=single)
             return
@@ -845,16 +821,5 @@ class BlockTriLU:
         if not self.banded:
             return self.fallback.solve(b)
         b = np.ascontiguousarray(b, dtype=np.float64)
-        x = self._solve_factored(b)
-        if self._check:
-            x = self._check_single(x, b)
-        return x
-
-    def _check_single(self, x: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """One refinement step on the first float32 solve: keep float32 if its correction is within
-        ``single_tolerance`` (weighted max norm), else factor J again in double precision."""
-        self._check = False
-        x, self._single_error, self._single = checked_first_solve(
-            x, b, self._J, self._solve_factored, self.weights, self.single_tolerance,
-            lambda: self._factor_in(np.float64, self._J))
-        return x
+        return self._checked(self._solve_factored(b), b, self._solve_factored,
+                             lambda: self._factor_in(np.float64, self._J))

@@ -181,7 +181,68 @@ def checked_first_solve(x, b, J, solve, weights, tolerance, refactor_double):
     return solve(b), e, False
 
 
-class BandLU:
+class PatternLU:
+    """What both LUs of the iteration matrix share: the matrices come with one sparsity pattern (the
+    ordering and storage map are rebuilt by ``_prepare`` only when it changes), and after a float32
+    factorization the first solve is checked by :func:`checked_first_solve` in the caller's
+    ``weights``."""
+
+    def __init__(self, weights: np.ndarray | None = None, single_tolerance: float = 0.05):
+        single_threaded_blas()         # a second BLAS thread would spin on the app's GUI core
+        self.weights = weights
+        self.single_tolerance = single_tolerance
+        self._indptr = self._indices = None
+        self._seen = None              # the index array of the last matrix (assemblers reuse theirs)
+        self._J = None
+        self._check = False            # the next solve checks the float32 factors
+        self._single = False           # the solves of the current factorization use float32 factors
+        self._single_error = np.nan    # their refinement check's relative correction (NaN: none)
+
+    @property
+    def solving_in_single(self) -> bool:
+        """The solves of the current factorization use float32 factors."""
+        return self._single
+
+    @property
+    def single_error(self) -> float:
+        """The refinement check's relative correction of the current float32 factors (NaN: none yet)."""
+        return self._single_error
+
+    def _prepare(self, J: sp.csc_matrix) -> None:
+        raise NotImplementedError
+
+    def _same_pattern(self, J: sp.csc_matrix) -> bool:
+        if self._indptr is None:
+            return False
+        if J.indices is self._seen:
+            return True
+        return (len(J.indptr) == len(self._indptr) and J.nnz == len(self._indices)
+                and np.array_equal(J.indptr, self._indptr) and np.array_equal(J.indices, self._indices))
+
+    def _take(self, J: sp.spmatrix) -> sp.csc_matrix:
+        """J as CSC with sorted indices, its pattern prepared, the float32 state reset."""
+        if not (sp.issparse(J) and J.format == "csc"):
+            J = sp.csc_matrix(J)
+        if J.indices is not self._seen:
+            J.sort_indices()
+        if not self._same_pattern(J):
+            self._prepare(J)
+        self._seen = J.indices
+        self._J = J
+        self._single, self._single_error, self._check = False, np.nan, False
+        return J
+
+    def _checked(self, x: np.ndarray, b: np.ndarray, solve, refactor_double) -> np.ndarray:
+        """x, or after a float32 factorization's first solve its checked refinement (which may factor
+        J again in double precision by ``refactor_double()``)."""
+        if self._check:
+            self._check = False
+            x, self._single_error, self._single = checked_first_solve(
+                x, b, self._J, solve, self.weights, self.single_tolerance, refactor_double)
+        return x
+
+
+class BandLU(PatternLU):
     """LU of sparse matrices that share one pattern: ``factor(J)`` then ``solve(b)``.
 
     The ordering, the band widths and the map from ``J.data`` (CSC, sorted indices) into LAPACK band
@@ -200,16 +261,8 @@ class BandLU:
     max_band_fill = 8.0      # band storage at most this many times the nonzeros, else SuperLU
 
     def __init__(self, weights: np.ndarray | None = None, single_tolerance: float = 0.05):
-        single_threaded_blas()
-        self._indptr = self._indices = None
-        self._seen = None          # the index array of the last matrix (assemblers reuse theirs)
-        self.weights = weights
-        self.single_tolerance = single_tolerance
+        super().__init__(weights, single_tolerance)
         self._flat32 = None
-        self._J = None
-        self._check = False               # the next solve checks the float32 factors
-        self.solving_in_single = False    # the solves of the current factorization use float32 factors
-        self.single_error = np.nan        # their refinement check's relative correction (NaN: none)
 
     def _prepare(self, J: sp.csc_matrix) -> None:
         n = J.shape[0]
@@ -233,25 +286,10 @@ class BandLU:
         self._flat32 = None
         self._indptr, self._indices = J.indptr.copy(), J.indices.copy()
 
-    def _same_pattern(self, J: sp.csc_matrix) -> bool:
-        if self._indptr is None:
-            return False
-        if J.indices is self._seen:
-            return True
-        return (len(J.indptr) == len(self._indptr) and J.nnz == len(self._indices)
-                and np.array_equal(J.indptr, self._indptr) and np.array_equal(J.indices, self._indices))
-
     def factor(self, J: sp.spmatrix, single: bool = False) -> None:
         """Factor J (see the class docstring); ``single``: in float32 where its check passes (module
         docstring)."""
-        J = sp.csc_matrix(J)
-        if J.indices is not self._seen:
-            J.sort_indices()
-        if not self._same_pattern(J):
-            self._prepare(J)
-        self._seen = J.indices
-        self._J = J
-        self.solving_in_single, self.single_error, self._check = False, np.nan, False
+        J = self._take(J)
         if not self.banded:
             Jp = sp.csc_matrix((J.data[self._gather], self._p_indices, self._p_indptr), shape=J.shape)
             self._lu = spla.splu(Jp, permc_spec="NATURAL", diag_pivot_thresh=0.1)
@@ -260,7 +298,7 @@ class BandLU:
             if self._flat32 is None:
                 self._flat32 = np.zeros(self._ldab * self._n, dtype=np.float32)
             if self._band_factor_from(self._flat32, J, raise_singular=False):
-                self.solving_in_single = self._check = True
+                self._single = self._check = True
                 return
         self._band_factor_from(self._flat, J)
 
@@ -289,16 +327,5 @@ class BandLU:
             x = np.empty_like(b)
             x[self.perm] = self._lu.solve(b[self.perm])
             return x
-        x = self._band_solve_perm(b)
-        if self._check:
-            x = self._check_single(x, b)
-        return x
-
-    def _check_single(self, x: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """One refinement step on the first float32 solve: keep float32 if its correction is within
-        ``single_tolerance`` (weighted max norm), else factor J again in double precision."""
-        self._check = False
-        x, self.single_error, self.solving_in_single = checked_first_solve(
-            x, b, self._J, self._band_solve_perm, self.weights, self.single_tolerance,
-            lambda: self._band_factor_from(self._flat, self._J))
-        return x
+        return self._checked(self._band_solve_perm(b), b, self._band_solve_perm,
+                             lambda: self._band_factor_from(self._flat, self._J))
