@@ -16,6 +16,13 @@ from wilberviz.solver.studies.simulation import Run, RunSettings, collect
 
 from .progress import Progress
 
+try:  # the figure's only use of matplotlib (the core runs without it): checked before the runs
+    import matplotlib
+except ModuleNotFoundError as exc:
+    if exc.name != "matplotlib":
+        raise
+    sys.exit('error: wilberviz paper draws its figure with matplotlib: pip install "wilberviz[plots]"')
+
 
 def _run(params: Parameters, st: RunSettings, label: str, stop=None):
     from wilberviz.solver.pendulum.model import Pendulum
@@ -94,8 +101,6 @@ def _write_csv(results: dict, path: Path) -> None:
 
 
 def _plot(results: dict, path: Path) -> None:
-    import matplotlib
-
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

@@ -4,9 +4,17 @@ crossing), from the FE linearization and the lumped model, as CSV and PNG."""
 from __future__ import annotations
 
 import csv
+import sys
 from pathlib import Path
 
 import numpy as np
+
+try:  # the plot's only use of matplotlib (the core runs without it): checked before the sweep
+    import matplotlib
+except ModuleNotFoundError as exc:
+    if exc.name != "matplotlib":
+        raise
+    sys.exit('error: wilberviz sweep plots with matplotlib: pip install "wilberviz[plots]"')
 
 
 def parse_range(text: str, lo_mm: float, hi_mm: float) -> np.ndarray:
@@ -43,8 +51,6 @@ def write(rows: list[dict], out: Path, e_marks: dict | None = None) -> tuple[Pat
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    import matplotlib
-
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
