@@ -16,6 +16,7 @@ import scipy.sparse as sp
 from .discretization.assembly import Assembler
 from .parts.base import Part
 
+
 @nb.njit(cache=True, nogil=True)
 def _rotate_triples(x, triples, R, transpose):
     y = x.copy()
@@ -121,7 +122,7 @@ class System:
 
     def _vector(self, fn, *vectors) -> np.ndarray:
         out = np.zeros(self.nq)
-        for p, qi, _, qs, _, _ in self._index:
+        for p, _, _, qs, _, _ in self._index:
             v = fn(p, *(x[qs] for x in vectors))
             if v is not None:
                 out[qs] += v
@@ -215,7 +216,7 @@ class System:
         """
         n = self.nq
         blocks = []
-        for p, qi, li, qs, ls, kkt_rows in self._index:
+        for p, qi, _, qs, ls, kkt_rows in self._index:
             terms, G = p.iteration_terms(t, q[qs], u[qs], a[qs], la[ls], cM, cK, cD, load)
             for r, c, v, coef in terms:
                 if len(r) and coef != 0.0:
@@ -226,7 +227,7 @@ class System:
                 blocks.append((c, r, v, qi, kkt_rows, -1.0))    # -W to the right
         return self._matrix("kkt", (n + self.nla, n + self.nla), blocks, fmt="csc")
 
-    def corotation(self, q_ref, q) -> "Corotation":
+    def corotation(self, q_ref, q) -> Corotation:
         """The orthogonal map P with J(q) ~ P J(q_ref) P^T on [q; la] vectors (see Part.corotation)."""
         idx, rots = [], []
         n = self.nq

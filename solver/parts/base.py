@@ -40,7 +40,7 @@ class Part:
     u0 = np.zeros(0)
     length_coordinates: np.ndarray | None = None  # which own coordinates are lengths (else dimensionless)
 
-    def connections(self) -> list[tuple["Part", np.ndarray | None]]:
+    def connections(self) -> list[tuple[Part, np.ndarray | None]]:
         """The coordinates this part reads, in the order of its local ``q``: (part, local indices of that
         part's coordinates, or None for all of them) per connected part. An owner reads its own."""
         return [(self, None)] if self.nq else []

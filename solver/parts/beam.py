@@ -37,9 +37,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from . import _beam_kernels as kern
 from ..discretization.assembly import element_pattern
 from ..discretization.bspline import Mesh, Quadrature
+from . import _beam_kernels as kern
 from .base import Part
 
 
@@ -58,7 +58,7 @@ class CrossSection:
     rhoI3: float      # C^{33}_rho0
 
     @classmethod
-    def circular(cls, d: float, E: float, G: float, rho: float) -> "CrossSection":
+    def circular(cls, d: float, E: float, G: float, rho: float) -> CrossSection:
         A = np.pi * d**2 / 4
         I2 = np.pi * d**4 / 64
         Ip = np.pi * d**4 / 32
@@ -223,14 +223,16 @@ class DirectorBeam(Part):
         return self._pat_qq[0], self._pat_qq[1], Ke.ravel()
 
     def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0):
-        """The Newton matrix's beam share in one compiled pass (:func:`wilberviz.solver.parts._beam_kernels.iteration_blocks`):
+        """The Newton matrix's beam share in one compiled pass
+        (:func:`wilberviz.solver.parts._beam_kernels.iteration_blocks`):
         the single term ``cM M + cK (K - d(W la)/dq)`` as control-point blocks and g_q's nonzeros
         (without the structural zeros of g_q's element blocks: g never reads r), in buffers the next
         call overwrites (the beam's h_u and f_load_q vanish, its Mu_q too: M is constant)."""
         if self._iter_buffers is None:
             ne, nd = self.eldof.shape
             p = self.mesh.degree
-            self._iter_buffers = (np.empty((self.nnodes, 2 * p + 1, 12, 12)), np.empty((ne, p + 1, p + 1, kern.GE_WIDTH)))
+            self._iter_buffers = (np.empty((self.nnodes, 2 * p + 1, 12, 12)),
+                                  np.empty((ne, p + 1, p + 1, kern.GE_WIDTH)))
             # control-point blocks (A, B), |A - B| <= p; outside the beam's ends the blocks stay zero and
             # are pointed at (A, A), an entry that exists, so the pattern is the element blocks' own
             A = np.arange(self.nnodes)[:, None, None, None]

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .rigid_body import RigidBodyCardan, body_point, body_point_second, cardan_matrix
 from .base import Part
+from .rigid_body import RigidBodyCardan, body_point, body_point_second, cardan_matrix
 
 
 class BeamNodeFrame:
@@ -189,7 +189,8 @@ class RigidConnection(Part):
         r1, _, _, A1, _, _ = frame1.evaluate(q1_ref)
         r2, _, _, A2, _, _ = frame2.evaluate(q2_ref)
         if np.linalg.norm(r1 - r2) > 1e-9:
-            raise ValueError(f"{self.name}: the frames do not coincide in the reference ({np.linalg.norm(r1 - r2):.3g} m)")
+            gap = np.linalg.norm(r1 - r2)
+            raise ValueError(f"{self.name}: the frames do not coincide in the reference ({gap:.3g} m)")
         self.W = np.linalg.inv(A2.T @ A1)
         n1, n2 = frame1.n, frame2.n
         self._n1 = n1
@@ -236,7 +237,9 @@ class RigidConnection(Part):
 
     def W_la_q(self, t, q, la):
         (r1, r1q, r1qq, A1, A1q, A1qq), (r2, r2q, r2qq, A2, A2q, A2qq) = self._eval(q, second=True)
-        c = lambda x, empty: empty if x is None else np.ascontiguousarray(x, dtype=np.float64)
+        def c(x, empty):
+            return empty if x is None else np.ascontiguousarray(x, dtype=np.float64)
+
         K = _connection_hessian(np.ascontiguousarray(la, dtype=np.float64), self.W,
                                 c(r1qq, _NO_R_QQ), c(A1, None), c(A1q, None), c(A1qq, _NO_A_QQ),
                                 c(r2qq, _NO_R_QQ), c(A2, None), c(A2q, None), c(A2qq, _NO_A_QQ))

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..discretization.assembly import dense_pattern
-from .rigid_body import RigidBodyCardan, skew, spatial_H, spatial_H_derivative
 from .base import Part
+from .rigid_body import RigidBodyCardan, skew, spatial_H, spatial_H_derivative
 
 
 class BodyLoad(Part):

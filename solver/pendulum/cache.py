@@ -43,7 +43,7 @@ class Cache:
         self.directory = None if directory is None else Path(directory)
 
     @classmethod
-    def default(cls) -> "Cache":
+    def default(cls) -> Cache:
         d = os.environ.get("WILBERVIZ_CACHE_DIR", str(Path.home() / ".cache" / "wilberviz"))
         return cls(None if d.strip().lower() in ("off", "none", "") else d)
 

@@ -12,16 +12,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..parts.beam import CrossSection, DirectorBeam
-from .bob import eccentricity_for_inertia, mass_properties
 from ..discretization.bspline import Mesh
-from .cache import Cache
+from ..parts.beam import CrossSection, DirectorBeam
 from ..parts.joints import BeamNodeFrame, BodyFrame, FixedFrame, PrescribedCoordinates, RigidConnection
-from .params import Parameters
 from ..parts.reference import FitReport, fit_reference, helix
 from ..parts.rigid_body import RigidBodyCardan
 from ..solvers.statics import StaticSolver, StaticState
 from ..system import System
+from .bob import eccentricity_for_inertia, mass_properties
+from .cache import Cache
+from .params import Parameters
 
 Z, ALPHA = 2, 3   # bob coordinates: height of the centre of mass, first Cardan angle
 

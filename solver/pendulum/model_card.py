@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from ..parts.reference import FitReport
 from ..solvers.statics import StaticState
-from .model import ALPHA, Z, Pendulum, tuning
+from .model import ALPHA, Pendulum, Z, tuning
 from .params import Parameters
 
 

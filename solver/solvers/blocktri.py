@@ -1,4 +1,5 @@
-"""Block-tridiagonal LU with partial pivoting, compiled with numba: a drop-in for :class:`wilberviz.solver.solvers.linalg.BandLU`.
+"""Block-tridiagonal LU with partial pivoting, compiled with numba: a drop-in for
+:class:`wilberviz.solver.solvers.linalg.BandLU`.
 
 The breadth-first level sets of a sparsity pattern (of its symmetrized graph, from a pseudo-peripheral
 node as in reverse Cuthill-McKee) couple each level only to its two neighbours, so ordered level by

@@ -29,8 +29,8 @@ float64). The measured effect of each of these choices is in docs/performance.md
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 import numba as nb
 import numpy as np

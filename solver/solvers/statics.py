@@ -8,8 +8,9 @@ are divided by a reference length.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -110,8 +111,8 @@ class StaticSolver:
                 gr = float(np.abs(g).max()) if len(g) else 0.0
             if not (np.isfinite(fr) and np.isfinite(gr)):
                 raise ConvergenceError(f"static Newton produced NaN {where}")
-            if gr <= self.gtol and (fr <= self.rtol * self.force_scale or
-                                    (step <= 1e-12 * self.length_scale and fr <= np.sqrt(self.rtol) * self.force_scale)):
+            stalled = step <= 1e-12 * self.length_scale and fr <= np.sqrt(self.rtol) * self.force_scale
+            if gr <= self.gtol and (fr <= self.rtol * self.force_scale or stalled):
                 return StaticState(q, la, it, fr, gr)
             if it == self.max_iter:
                 break
@@ -146,10 +147,11 @@ class StaticSolver:
                 la_pred = state.la + f * (state.la - prev[2])
             try:
                 trial = self.newton(q_pred, la_pred, load, system, where=f"at {parameter} {s_new:.4g}")
-            except (ConvergenceError, RuntimeError, np.linalg.LinAlgError):
+            except (ConvergenceError, RuntimeError, np.linalg.LinAlgError) as exc:
                 ds *= 0.5
                 if abs(ds) < min_step * abs(s1 - s0):
-                    raise ConvergenceError(f"continuation stalled at {parameter} {s:.4g} (increment {ds:.3g})")
+                    raise ConvergenceError(f"continuation stalled at {parameter} {s:.4g} (increment {ds:.3g}): "
+                                           f"{exc}") from None
                 continue
             prev = (s, state.q, state.la)
             s, state = s_new, trial

@@ -8,8 +8,9 @@ and ``local_error(s0, s1, h)`` (an estimate in metres). It knows nothing else of
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 
 class StepFailed(RuntimeError):

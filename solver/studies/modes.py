@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from ..pendulum.model import ALPHA, Z, Pendulum, tuning
-from .lumped import identify
+from ..pendulum.model import ALPHA, Pendulum, Z, tuning
 from ..solvers.statics import StaticState
+from .lumped import identify
 
 
 @dataclass(frozen=True)
