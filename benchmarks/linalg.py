@@ -18,6 +18,8 @@ import os
 import subprocess
 import sys
 import time
+from collections import deque
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -25,11 +27,11 @@ import scipy.linalg as sl
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from wilberviz.solver.pendulum.model import Pendulum  # noqa: E402
+from wilberviz.solver.pendulum.params import Parameters  # noqa: E402
 from wilberviz.solver.solvers.blocktri import BlockTriLU  # noqa: E402
 from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha, Scales  # noqa: E402
 from wilberviz.solver.solvers.linalg import BandLU  # noqa: E402
-from wilberviz.solver.pendulum.params import Parameters  # noqa: E402
-from wilberviz.solver.pendulum.model import Pendulum  # noqa: E402
 
 HOST_SPEED = Path(__file__).resolve().parents[2] / "shared" / "tools" / "host-speed.py"
 
@@ -41,8 +43,7 @@ def pendulum_matrix(mid_run: bool):
     it = GeneralizedAlpha(s, 5e-4, 0.5, scales=Scales(m.force_scale, m.length_scale, m.mass_scale))
     st = it.initial_state(0.0, s.q0, np.zeros(s.nq))
     if mid_run:
-        for st in it.integrate(st, 0.2):
-            pass
+        st = deque(it.integrate(st, 0.2), maxlen=1).pop()       # the state at 0.2 s
     return it.iteration_matrix(st.t + it.dt, st.q, st.u, st.udot, st.la), it.weights()
 
 
@@ -91,10 +92,10 @@ def main():
     sol = {c: [] for c in cases}
     for _ in range(args.repeat):                    # interleaved rounds: a shared host drifts
         for c, lu in lus.items():
-            fac[c] += times(lambda: lu.factor(J, single=c[2]), 40)
+            fac[c] += times(partial(lu.factor, J, single=c[2]), 40)
             lu.factor(J, single=c[2])
             lu.solve(b)                             # the checked first solve
-            sol[c] += times(lambda: lu.solve(b), 400)
+            sol[c] += times(partial(lu.solve, b), 400)
 
     print(f"pendulum iteration matrix{' after 0.2 s' if args.mid_run else ''}: n = {n}, nnz = {J.nnz}; "
           f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}")

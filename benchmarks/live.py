@@ -30,13 +30,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from wilberviz.solver.pendulum.params import Parameters  # noqa: E402
-from wilberviz.solver.pendulum.model import Pendulum  # noqa: E402
-from wilberviz.solver.studies.simulation import Run, RunSettings, collect  # noqa: E402
+from _host import print_host_speed  # noqa: E402
+
 from wilberviz.live import LIVE_DT, LiveSession, LiveSettings, Statics  # noqa: E402
 from wilberviz.serve import App  # noqa: E402
-
-from _host import print_host_speed  # noqa: E402
+from wilberviz.solver.pendulum.model import Pendulum  # noqa: E402
+from wilberviz.solver.pendulum.params import Parameters  # noqa: E402
+from wilberviz.solver.studies.simulation import Run, RunSettings, collect  # noqa: E402
 
 
 def rss_mb() -> float:
@@ -56,7 +56,8 @@ def compute_rtf(params, statics, live: LiveSettings, seconds: float) -> None:
         time.sleep(seconds)
         w = s.worker
         print(f"  start={live.start:11s} dt={live.dt:g}: {w.t_computed:.2f} s simulated in {w.compute_seconds:.1f} s "
-              f"of stepping -> real-time factor {w.realtime_factor:.2f} (first frame {prep:.2f} s after start)", flush=True)
+              f"of stepping -> real-time factor {w.realtime_factor:.2f} (first frame {prep:.2f} s after start)",
+              flush=True)
     finally:
         s.stop()
 
@@ -80,7 +81,8 @@ def delivery(app: App, seconds: float) -> None:
     ServerConnection.send = counting_send
     try:
         with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
-            ctx = p.chromium.launch_persistent_context(profile, executable_path=shutil.which("chromium"), headless=True, args=args)
+            ctx = p.chromium.launch_persistent_context(profile, executable_path=shutil.which("chromium"), headless=True,
+                                                       args=args)
             page = ctx.new_page()
             page.goto(f"http://127.0.0.1:{app.port}")
             page.get_by_text("displacement =").first.wait_for(timeout=120_000)
@@ -126,8 +128,8 @@ def memory(app: App, minutes: float) -> None:
     samples.append((time.monotonic() - t0, rss_mb()))
     print("  RSS [MB] at t [s]: " + ", ".join(f"{t:.0f}:{m:.0f}" for t, m in samples))
     first_half = [m for t, m in samples if t >= 60][:3]
-    print(f"  growth from minute 1 to the end: {samples[-1][1] - (first_half[0] if first_half else samples[0][1]):+.0f} MB",
-          flush=True)
+    growth = samples[-1][1] - (first_half[0] if first_half else samples[0][1])
+    print(f"  growth from minute 1 to the end: {growth:+.0f} MB", flush=True)
 
 
 def accuracy(params, statics, dt_live: float) -> None:
@@ -136,7 +138,8 @@ def accuracy(params, statics, dt_live: float) -> None:
     out = {}
     for dt in (5e-4, dt_live):
         t = time.perf_counter()
-        traj, err = collect(Run(model, RunSettings(t_end=20.0, dt=dt, start="equilibrium", displacement=0.03), equilibrium=eq))
+        settings = RunSettings(t_end=20.0, dt=dt, start="equilibrium", displacement=0.03)
+        traj, err = collect(Run(model, settings, equilibrium=eq))
         if err:
             print(f"  dt={dt:g}: {err}")
             return
@@ -150,7 +153,8 @@ def accuracy(params, statics, dt_live: float) -> None:
     amp_z = np.abs(a[:n, 3] - a[0, 3]).max()
     amp_a = np.abs(a[:n, 4] - a[0, 4]).max()
     print(f"  live dt {dt_live:g} vs 5e-4 over 20 s (pulled down 30 mm): max |dz| = {dz * 1e3:.3f} mm "
-          f"(of a {amp_z * 1e3:.0f} mm swing), max |d alpha| = {np.degrees(da):.3f} deg (of {np.degrees(amp_a):.0f} deg)",
+          f"(of a {amp_z * 1e3:.0f} mm swing), max |d alpha| = {np.degrees(da):.3f} deg "
+          f"(of {np.degrees(amp_a):.0f} deg)",
           flush=True)
 
 
@@ -169,7 +173,8 @@ def main() -> None:
     print("1. compute", flush=True)
     compute_rtf(params, statics, LiveSettings(eccentricity=params.bob.eccentricity, dt=args.dt), 30.0)
     if args.paper_start:
-        compute_rtf(params, statics, LiveSettings(eccentricity=params.bob.eccentricity, dt=args.dt, start="unloaded"), 30.0)
+        paper_start = LiveSettings(eccentricity=params.bob.eccentricity, dt=args.dt, start="unloaded")
+        compute_rtf(params, statics, paper_start, 30.0)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

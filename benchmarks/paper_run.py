@@ -17,6 +17,7 @@ import time
 import numpy as np
 from _host import print_host_speed
 
+
 def _numba_functions() -> dict[tuple, str]:
     """(file, line, name) of every numba-compiled function of the solver -> its module's name."""
     import importlib
@@ -60,8 +61,8 @@ def main():
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--save", default=None, help="keep the bob's path in this .npz")
     args = ap.parse_args()
-    from wilberviz.solver.pendulum.params import Parameters
     from wilberviz.solver.pendulum.model import Pendulum
+    from wilberviz.solver.pendulum.params import Parameters
     from wilberviz.solver.studies.simulation import Run, RunSettings, collect
 
     model = Pendulum(Parameters().with_values(discretization={"elements": args.elements}))
@@ -80,7 +81,8 @@ def main():
     steps = len(traj.steps) - 1
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"run                      {args.elements} elements, dt {args.dt:g} s, T {args.t_end:g} s, rho_inf 0.5")
-    print(f"completed                {'yes' if error is None else f'NO: {error}'} ({steps} steps to t = {traj.t[-1]:.4f} s)")
+    completed = "yes" if error is None else f"NO: {error}"
+    print(f"completed                {completed} ({steps} steps to t = {traj.t[-1]:.4f} s)")
     print(f"preparation              {prep:.2f} s (static equilibrium, consistent initial accelerations)")
     print(f"wall time                {wall:.1f} s")
     print(f"steps/s                  {steps / wall:.0f}")

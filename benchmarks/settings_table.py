@@ -22,8 +22,8 @@ PULL_DOWN = 0.03        # [m] the app's default pull-down
 
 def one(args):
     e_mm, start, dt, t_end = args
-    from wilberviz.solver.pendulum.params import Parameters
     from wilberviz.solver.pendulum.model import Pendulum
+    from wilberviz.solver.pendulum.params import Parameters
     from wilberviz.solver.studies.simulation import Run, RunSettings, collect
 
     model = Pendulum(Parameters().with_values(bob={"eccentricity": e_mm * 1e-3}))

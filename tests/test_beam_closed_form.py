@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.discretization.bspline import Mesh
+from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.parts.joints import BeamNodeFrame, FixedFrame, RigidConnection
 from wilberviz.solver.parts.loads import NodeLoad
 from wilberviz.solver.parts.reference import fit_reference, straight_line

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 import scipy.sparse as sp
+from matrices import chain_kkt
 
 import wilberviz.solver.solvers.blocktri as blocktri
-from matrices import chain_kkt
 from wilberviz.solver.solvers.blocktri import BlockTriLU
 
 EPS = np.finfo(float).eps
@@ -48,9 +48,9 @@ def blocks_of(lu, J):
 
 @pytest.fixture(scope="module")
 def pendulum_matrix():
-    from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha, Scales
-    from wilberviz.solver.pendulum.params import Parameters
     from wilberviz.solver.pendulum.model import Pendulum
+    from wilberviz.solver.pendulum.params import Parameters
+    from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha, Scales
     m = Pendulum(Parameters())
     s = m.system
     it = GeneralizedAlpha(s, 5e-4, 0.5, scales=Scales(m.force_scale, m.length_scale, m.mass_scale))

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from wilberviz.solver.parts.rigid_body import angles_from_matrix, cardan_matrix
 from wilberviz.solver.pendulum.bob import eccentricity_for_inertia, mass_properties
 from wilberviz.solver.pendulum.params import Bob
-from wilberviz.solver.parts.rigid_body import angles_from_matrix, cardan_matrix
 
 PAPER = np.array([1.468e-4, 1.468e-4, 1.247e-4])
 

@@ -23,7 +23,8 @@ pytestmark = pytest.mark.browser
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = Path(os.environ.get("WILBERVIZ_ARTIFACTS", ROOT / "test-artifacts"))
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"]
+                 "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader",
+                 "--use-angle=swiftshader"]
 READOUT = re.compile(r"t = +([\d.]+) s\s+displacement = ([+-][\d.]+) mm\s+twist = ([+-][\d.]+) deg")
 
 
@@ -117,7 +118,8 @@ def test_serve_in_a_browser():
                     page.keyboard.press("ArrowRight")
                 expected = before + 4 * 0.05
                 page.wait_for_function(
-                    "v => Math.abs(parseFloat(document.querySelector('[role=slider]').getAttribute('aria-valuenow')) - v) < 1e-6",
+                    "v => Math.abs(parseFloat(document.querySelector('[role=slider]')"
+                    ".getAttribute('aria-valuenow')) - v) < 1e-6",
                     arg=expected, timeout=10_000)
                 # each pause longer than the debounce restarts the run; the last restart has the final value
                 server.wait_for(rf"restart \d+: eccentricity {expected:.2f} mm", 30)

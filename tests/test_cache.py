@@ -6,8 +6,8 @@ import pytest
 
 import wilberviz.solver.pendulum.cache as cache_mod
 from wilberviz.solver.pendulum.cache import Cache
-from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.pendulum.model import Pendulum, tangent_stiffness
+from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.solvers.statics import StaticSolver
 
 

@@ -4,8 +4,8 @@ System.corotation builds from the directors."""
 
 import numpy as np
 
-from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.discretization.bspline import Mesh
+from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.parts.reference import fit_reference, helix
 from wilberviz.solver.parts.rigid_body import cardan_matrix
 from wilberviz.solver.system import System

@@ -4,11 +4,14 @@ Runs are shared (module fixtures); each is 2 s of the paper's violent release or
 """
 
 
+from collections import deque
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from wilberviz.solver.studies.analysis import fit_two_modes
 from wilberviz.solver.pendulum.model import Pendulum
+from wilberviz.solver.studies.analysis import fit_two_modes
 from wilberviz.solver.studies.simulation import RunSettings, simulate
 
 
@@ -126,15 +129,15 @@ def test_linear_solvers_land_on_the_same_steps(model):
     for key in ((BandLU, False), (BlockTriLU, True), (BlockTriLU, False), (BandLU, True)):
         run = Run(model, RunSettings(t_end=0.2, dt=5e-4))
         gi = run.integrator
-        gi.linear_solver, gi.single_precision_solves = key
-        s = run.state0
-        for s in gi.integrate(s, 0.2):
-            pass
-        assert isinstance(gi._band, key[0]) and gi._band.solving_in_single == key[1]
+        gi.linear_solver = key[0]
+        gi.newton = replace(gi.newton, single_precision_solves=key[1])
+        s = deque(gi.integrate(run.state0, 0.2), maxlen=1).pop()        # the state at 0.2 s
+        lu = gi._size(gi.dt).lu                                         # the LU of the step size dt
+        assert isinstance(lu, key[0]) and lu.solving_in_single == key[1]
         poses[key], iterations[key] = model.bob_coordinates(s.q), gi.stats.iterations
-    n, ref = 400, poses[(BandLU, False)]
+    n, ref, qtol = 400, poses[(BandLU, False)], gi.newton.qtol
     for key, pose in poses.items():
-        assert np.abs(pose[:3] - ref[:3]).max() < n * gi.qtol, key
-        assert np.abs(pose[3:] - ref[3:]).max() < n * gi.qtol / model.length_scale, key
+        assert np.abs(pose[:3] - ref[:3]).max() < n * qtol, key
+        assert np.abs(pose[3:] - ref[3:]).max() < n * qtol / model.length_scale, key
         # the rounding of float32 factors barely slows the iteration
         assert iterations[key] <= 1.1 * iterations[(BandLU, False)], key

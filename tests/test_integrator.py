@@ -9,8 +9,15 @@ import pytest
 import scipy.sparse as sp
 from scipy.integrate import solve_ivp
 
-from wilberviz.solver.solvers.generalized_alpha import (GeneralizedAlpha, NewtonOptions, Scales, StepError, _anderson,
-                                                        halving_control, parameters)
+from wilberviz.solver.solvers.generalized_alpha import (
+    GeneralizedAlpha,
+    NewtonOptions,
+    Scales,
+    StepError,
+    _anderson,
+    halving_control,
+    parameters,
+)
 
 
 class CartesianPendulum:
@@ -166,9 +173,9 @@ def test_error_control_splits_steps_and_returns_to_the_nominal_step():
     def run(tol):
         ig = GeneralizedAlpha(CartesianPendulum(), dt, 0.5, newton=NewtonOptions(qtol=1e-14, rtol=1e-12, gtol=1e-13),
                               scales=SCALES, control=halving_control(tol))
-        s = ig.initial_state(0.0, q0, np.zeros(2))
-        states, levels, errs = [s], [], []
-        for s in ig.integrate(s, T_END):
+        s0 = ig.initial_state(0.0, q0, np.zeros(2))
+        states, levels, errs = [s0], [], []
+        for s in ig.integrate(s0, T_END):
             errs.append(ig.local_error(states[-1], s))
             states.append(s)
             levels.append(ig.control.level)

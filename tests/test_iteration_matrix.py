@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.discretization.bspline import Mesh
+from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.parts.joints import BeamNodeFrame, BodyFrame, FixedFrame, RigidConnection
 from wilberviz.solver.parts.loads import BodyLoad, NodeLoad
-from wilberviz.solver.pendulum.params import Parameters
-from wilberviz.solver.pendulum.model import Pendulum
 from wilberviz.solver.parts.reference import fit_reference, helix
 from wilberviz.solver.parts.rigid_body import RigidBodyCardan
+from wilberviz.solver.pendulum.model import Pendulum
+from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.system import Part, System
 
 RNG = np.random.default_rng(7)

@@ -4,11 +4,13 @@ Central differences with step 1e-6 have truncation error ~1e-12 |f'''| and round
 the tolerance 1e-6 relative to the largest Jacobian entry leaves room for both.
 """
 
+from functools import partial
+
 import numpy as np
 import pytest
 
-from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.discretization.bspline import Mesh
+from wilberviz.solver.parts.beam import CrossSection, DirectorBeam
 from wilberviz.solver.parts.joints import BeamNodeFrame, BodyFrame, FixedFrame, RigidConnection
 from wilberviz.solver.parts.loads import BodyLoad, NodeLoad
 from wilberviz.solver.parts.reference import fit_reference, helix
@@ -117,7 +119,7 @@ def test_load_jacobians(small_model):
         part = m[name]
         q = m["q"][m["sys"].coordinates(part)]
         n = len(q)
-        assert_jacobian(dense(part.f_load_q(0, q), (n, n)), fd(lambda x: part.f_load(0, x), q))
+        assert_jacobian(dense(part.f_load_q(0, q), (n, n)), fd(partial(part.f_load, 0), q))
 
 
 def test_system_jacobians_assemble_the_parts(small_model):

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
-
 from matrices import chain_kkt
+
 from wilberviz.solver.solvers.blocktri import BlockTriLU
 from wilberviz.solver.solvers.linalg import BandLU, band_ordering, bandwidths
 

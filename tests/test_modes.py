@@ -8,12 +8,12 @@ import pytest
 import scipy.linalg as sla
 
 from wilberviz.solver.parts.loads import BodyLoad
+from wilberviz.solver.pendulum.model import ALPHA, Z, tuning
 from wilberviz.solver.studies.lumped import LumpedModel, identify
 from wilberviz.solver.studies.modes import Linearization, bounce_twist_pair
-from wilberviz.solver.pendulum.model import ALPHA, Z, tuning
 from wilberviz.solver.studies.simulation import Run, RunSettings, collect
-from wilberviz.solver.system import System
 from wilberviz.solver.studies.tune import modal_energies, mode_start
+from wilberviz.solver.system import System
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,8 @@ def test_a_run_launched_along_a_normal_mode_stays_in_it(paper_card, lumped, whic
     over 10 s more than 95 % of the energy stays in the launched mode."""
     _, model, eq = paper_card
     disp, twist = mode_start(lumped, which, amplitude=0.01)
-    run = Run(model, RunSettings(t_end=10.0, dt=5e-3, start="equilibrium", displacement=disp, twist=twist), equilibrium=eq)
+    settings = RunSettings(t_end=10.0, dt=5e-3, start="equilibrium", displacement=disp, twist=twist)
+    run = Run(model, settings, equilibrium=eq)
     traj, err = collect(run)
     assert err is None
     qb = model.bob_coordinates(eq.q)
@@ -104,8 +105,8 @@ def test_a_run_launched_along_a_normal_mode_stays_in_it(paper_card, lumped, whic
     ("5-10", "expected START:STOP:STEP"),
 ])
 def test_bad_sweep_ranges_are_one_line_errors(tmp_path, arg, words):
-    r = subprocess.run([sys.executable, "-m", "wilberviz.cli", "sweep", "--eccentricity", arg, "--out", str(tmp_path / "s")],
-                       capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "wilberviz.cli", "sweep", "--eccentricity", arg,
+                        "--out", str(tmp_path / "s")], capture_output=True, text=True)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "--eccentricity" in lines[0], r.stderr
@@ -115,7 +116,8 @@ def test_bad_sweep_ranges_are_one_line_errors(tmp_path, arg, words):
 def test_modes_cli_json_and_bad_input():
     import json
 
-    r = subprocess.run([sys.executable, "-m", "wilberviz.cli", "modes", "--count", "4", "--json"], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "wilberviz.cli", "modes", "--count", "4", "--json"],
+                       capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     modes = json.loads(r.stdout)
     assert [m["kind"] for m in modes] == ["swing", "swing", "bounce-twist", "bounce-twist"]

@@ -15,7 +15,8 @@ def run(*args):
 
 def test_defaults_are_the_papers():
     p = Parameters()
-    assert (p.spring.coils, p.spring.coil_radius, p.spring.wire_diameter, p.discretization.elements) == (20, 0.016, 0.001, 128)
+    assert (p.spring.coils, p.spring.coil_radius, p.spring.wire_diameter) == (20, 0.016, 0.001)
+    assert p.discretization.elements == 128
     assert p.environment.gravity == 9.81
 
 

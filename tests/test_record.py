@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
+from wilberviz.record import RrdLogger, rerun_executable
 from wilberviz.solver.pendulum.model import Pendulum
 from wilberviz.solver.studies.simulation import ENERGY_KEYS, Run, RunSettings, collect
-from wilberviz.record import RrdLogger, rerun_executable
 
 ENV = {**os.environ, "RERUN_ANALYTICS": "0"}
 
@@ -69,7 +69,8 @@ def test_logged_displacement_is_the_simulations_own_series(recorded):
 
 def test_rrd_verify_accepts_the_file(recorded):
     path, _, _ = recorded
-    r = subprocess.run([rerun_executable(), "rrd", "verify", str(path)], capture_output=True, text=True, env=ENV, timeout=120)
+    r = subprocess.run([rerun_executable(), "rrd", "verify", str(path)], capture_output=True, text=True, env=ENV,
+                       timeout=120)
     assert r.returncode == 0, r.stderr
 
 
@@ -91,7 +92,8 @@ def test_ctrl_c_leaves_a_readable_file(tmp_path):
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "interrupted" in err
-    r = subprocess.run([rerun_executable(), "rrd", "verify", str(path)], capture_output=True, text=True, env=ENV, timeout=120)
+    r = subprocess.run([rerun_executable(), "rrd", "verify", str(path)], capture_output=True, text=True, env=ENV,
+                       timeout=120)
     assert r.returncode == 0, r.stderr
     spring = [t for t, _ in read(path)["/world/spring"] if t is not None]
     assert 0 < len(spring) < 1201                  # what was recorded up to then, not the whole run

@@ -9,11 +9,11 @@ import urllib.request
 import numpy as np
 import pytest
 
-from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha, StepError
-from wilberviz.solver.pendulum.params import Parameters
-from wilberviz.record import rerun_executable
 from wilberviz.live import LiveError, LiveSession, LiveSettings, Statics
+from wilberviz.record import rerun_executable
 from wilberviz.serve import App, PortBusy
+from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.solver.solvers.generalized_alpha import GeneralizedAlpha, StepError
 
 PARAMS = Parameters().with_values(discretization={"elements": 100})    # the smallest valid model: fast
 

@@ -6,10 +6,10 @@ e = 3, 7.75, 15, 22 and 30 mm, at the app's live step, 2 s each (the 20 s table 
 import numpy as np
 import pytest
 
-from wilberviz.solver.pendulum.params import Parameters
-from wilberviz.solver.pendulum.model import Pendulum
-from wilberviz.solver.studies.simulation import Run, RunSettings, collect, pulled_down
 from wilberviz.live import LIVE_DT
+from wilberviz.solver.pendulum.model import Pendulum
+from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.solver.studies.simulation import Run, RunSettings, collect, pulled_down
 
 ECCENTRICITIES_MM = (3.0, 7.75, 15.0, 22.0, 30.0)
 

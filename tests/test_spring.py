@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from wilberviz.solver.parts.loads import BodyLoad
+from wilberviz.solver.pendulum.model import ALPHA, Pendulum, Z
 from wilberviz.solver.pendulum.params import Parameters
-from wilberviz.solver.pendulum.model import ALPHA, Z, Pendulum
-from wilberviz.solver.system import System
 from wilberviz.solver.studies.theory import LoveHelix, open_coiled
+from wilberviz.solver.system import System
 
 
 @pytest.fixture(scope="module")
