@@ -5,7 +5,7 @@ the 12(p+1) coordinates of element e. ``N``, ``dN`` are (elements, gauss, p+1) t
 xi-weights, ``J`` = |r0'| at the Gauss points; ``kG[e, g]``, ``kK[e, g]`` the stiffnesses at each point
 (zero where a point of a combined rule serves only the other strains). Strains (paper, after eq. (2)):
 ``Gamma_i = r'.d_i / J`` and ``K_i = 1/2 eps_ijk d_k.d_j' / J = (d_k.d_j' - d_j.d_k') / (2 J)``
-for cyclic (i, j, k). The material law is quadratic (notes, item 5) with stiffnesses
+for cyclic (i, j, k). The material law is quadratic (docs/model.md#material-law) with stiffnesses
 ``(EA, GA, GA)`` for Gamma and ``(G I_p, E I_2, E I_3)`` for K.
 """
 
@@ -633,7 +633,7 @@ def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me,
                             A[m, n] -= vk
                         else:
                             A[n, m] -= vk
-        # -cK Ko and cM Me (r, d2, d3 blocks only: no d1 inertia, notes item 8)
+        # -cK Ko and cM Me (r, d2, d3 blocks only: no d1 inertia, docs/model.md#inertia-of-the-wire)
         for b in range(nn):
             for c in range(b, nn):
                 for i in range(3):

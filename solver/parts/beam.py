@@ -45,7 +45,8 @@ from .base import Part
 
 @dataclass(frozen=True)
 class CrossSection:
-    """Material and section constants of the quadratic law (notes, items 5 and 6)."""
+    """Material and section constants of the quadratic law (docs/model.md#material-law) and of the
+    section's inertia (docs/model.md#inertia-of-the-wire)."""
 
     EA: float
     GA2: float
@@ -146,7 +147,7 @@ class DirectorBeam(Part):
         NN = np.einsum("eg,ega,egb->eab", wJ, self._N, self._N)     # (ne, nn, nn)
         nn = mesh.degree + 1
         Me = np.zeros((mesh.elements, 12 * nn, 12 * nn))
-        for field, rho in ((0, s.rhoA), (2, s.rhoI2), (3, s.rhoI3)):   # no d1 block (notes, item 8)
+        for field, rho in ((0, s.rhoA), (2, s.rhoI2), (3, s.rhoI3)):   # no d1 block (docs/model.md#inertia-of-the-wire)
             for x in range(3):
                 idx = 12 * np.arange(nn) + 3 * field + x
                 Me[:, idx[:, None], idx[None, :]] += rho * NN

@@ -4,7 +4,8 @@ A frame gives a point r(q) and a matrix A(q) = [a1 a2 a3] with first and second 
 the coordinates it reads. For a beam's control point A = [d1 d2 d3] (linear in q); for the bob
 r = r_S + A_IK p and A = A_IK (Cardan, nonlinear); a fixed frame reads nothing.
 
-The rigid connection keeps both frames as they are in the reference configuration (notes, item 3):
+The rigid connection keeps both frames as they are in the reference configuration
+(docs/model.md#clamp-and-joints):
 ``r1 - r2 = 0`` and the skew part of ``X = W A2^T A1`` vanishes, with ``W = (A2^T A1)^-1`` at the
 reference, so X = I there exactly even though the beam's directors are only weakly orthonormal.
 """

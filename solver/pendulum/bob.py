@@ -1,4 +1,4 @@
-"""Mass properties of the bob (notes, "The bob and its nuts") as functions of the nut eccentricity.
+"""Mass properties of the bob (docs/model.md#bob-geometry-and-nuts) as functions of the nut eccentricity.
 
 Body frame: origin at the cylinder's centre (which is the centre of mass, by symmetry), axis 3 the
 cylinder axis; the four screws point along +-axis 1 and +-axis 2 in the mid-plane.

@@ -1,9 +1,10 @@
 """The Wilberforce pendulum: fitted helical director beam, clamp, Cardan bob, gravity.
 
-Geometry (notes, items 1-3): the helix (1) rises along e3 from xi = 0 to xi = 1; gravity is -g e3.
-Its upper end (xi = 1) is clamped; the bob hangs at the lower end (xi = 0), its centre of mass on
-the spring axis half the cylinder height plus the wire radius below the wire's end, its axis 3
-vertical; both ends are rigid connections that keep the reference relative pose.
+Geometry (docs/model.md#gravity-and-geometry): the helix (1) rises along e3 from xi = 0 to xi = 1;
+gravity is -g e3. Its upper end (xi = 1) is clamped; the bob hangs at the lower end (xi = 0), its
+centre of mass on the spring axis half the cylinder height plus the wire radius below the wire's end,
+its axis 3 vertical; both ends are rigid connections that keep the reference relative pose
+(docs/model.md#clamp-and-joints).
 """
 
 from __future__ import annotations
@@ -153,7 +154,8 @@ def statics_key(params: Parameters) -> tuple:
 @dataclass(frozen=True)
 class Tuning:
     """Tangent stiffnesses of the loaded spring at the bob (Berg & Marshall's k, delta, K_z_theta)
-    and the inertia I = delta m / k that makes the uncoupled frequencies equal (notes)."""
+    and the inertia I = delta m / k that makes the uncoupled frequencies equal
+    (docs/model.md#tuning-and-the-phase-shift)."""
 
     k: float
     delta: float

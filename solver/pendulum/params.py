@@ -1,7 +1,7 @@
 """Every parameter of the Wilberforce pendulum model, in one typed place.
 
 All values are SI (metres, kilograms, seconds, pascals). The defaults are the paper's
-(Harsch, Capobianco & Eugster, PAMM 2021) as resolved by the project's physics notes:
+(Harsch, Capobianco & Eugster, PAMM 2021) as docs/model.md resolves them:
 spring steel EN 10270-1, 20 coils of radius 16 mm, wire diameter 1 mm, rise 1 mm per coil,
 128 cubic B-spline elements, a steel bob with four screws and four nuts.
 
@@ -53,7 +53,8 @@ def _check_range(name: str, value: float, lo: float | None, hi: float | None,
 
 @dataclass(frozen=True)
 class Spring:
-    """The helical spring: geometry (paper eq. (1) with the notes' rise n*c) and material."""
+    """The helical spring: geometry (paper eq. (1) with the rise n*c, docs/model.md#gravity-and-geometry)
+    and material (docs/model.md#material-law)."""
 
     coil_radius: float = 0.016          # R [m]
     wire_diameter: float = 0.001        # d [m]
@@ -75,7 +76,7 @@ class Spring:
 
     @property
     def height(self) -> float:
-        """Unloaded height n c of the helix [m] (notes, item 2)."""
+        """Unloaded height n c of the helix [m] (docs/model.md#gravity-and-geometry)."""
         return self.coils * self.pitch
 
     @property
@@ -132,7 +133,8 @@ class Discretization:
 
 @dataclass(frozen=True)
 class Bob:
-    """The bob (notes): steel cylinder, four radial screws in its mid-plane, a nut on each.
+    """The bob (docs/model.md#bob-geometry-and-nuts): steel cylinder, four radial screws in its
+    mid-plane, a nut on each.
 
     ``eccentricity`` e places each nut's centre at radius ``cylinder_radius + e``.
     """
@@ -171,7 +173,7 @@ class Bob:
 
 @dataclass(frozen=True)
 class Environment:
-    gravity: float = 9.81               # g [m/s^2], acting along -e3 (notes, item 1)
+    gravity: float = 9.81               # g [m/s^2], acting along -e3 (docs/model.md#gravity-and-geometry)
 
     def validate(self) -> None:
         _check_range("environment.gravity", self.gravity, 0.0, 1000.0, lo_open=False, unit="m/s^2")

@@ -1,4 +1,5 @@
-"""The lumped two-degree-of-freedom Wilberforce model (Berg & Marshall, Am. J. Phys. 59, 32 (1991); notes)::
+"""The lumped two-degree-of-freedom Wilberforce model (Berg & Marshall, Am. J. Phys. 59, 32 (1991);
+docs/model.md#lumped-model)::
 
     m z'' + k z + K theta = 0,     I theta'' + delta theta + K z = 0
 
@@ -45,7 +46,7 @@ class LumpedModel:
 
     @property
     def omegas(self) -> tuple[float, float]:
-        """(w-, w+) [rad/s] from the notes' closed form."""
+        """(w-, w+) [rad/s] from the closed form of docs/model.md#lumped-model."""
         wz2, wt2 = self.k / self.m, self.delta / self.I
         c = self.coupling**2 / (self.m * self.I)
         mid, r = 0.5 * (wz2 + wt2), math.sqrt(0.25 * (wz2 - wt2) ** 2 + c)
@@ -75,7 +76,8 @@ class LumpedModel:
 
     @property
     def exchange_fraction(self) -> float:
-        """The largest fraction of the energy that moves from bouncing into twisting (notes)."""
+        """The largest fraction of the energy that moves from bouncing into twisting
+        (docs/model.md#lumped-model)."""
         wz2, wt2 = self.k / self.m, self.delta / self.I
         c4 = 4 * self.coupling**2 / (self.m * self.I)
         return c4 / ((wz2 - wt2) ** 2 + c4)

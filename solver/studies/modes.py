@@ -3,9 +3,10 @@
 At the equilibrium (q0, la0) the linearized equations of motion are ``M dq'' + K dq = W dla`` with
 ``G dq = 0``, K = d(-h - f - W la)/dq at (q0, la0, u = 0) (geometric stiffness of the multipliers
 included). With a basis Z of the null space of G, dq = Z y gives ``Z^T M Z y'' + Z^T K Z y = 0``: the
-stiffness and mass projected onto the constraint manifold. The directors d1 carry no inertia (notes,
-item 8), so Z^T M Z is singular; Z^T K Z is positive definite at a stable equilibrium, and the modes
-follow from ``Z^T M Z y = mu Z^T K Z y`` with omega^2 = 1 / mu (the massless directions get mu = 0).
+stiffness and mass projected onto the constraint manifold. The directors d1 carry no inertia
+(docs/model.md#inertia-of-the-wire), so Z^T M Z is singular; Z^T K Z is positive definite at a
+stable equilibrium, and the modes follow from ``Z^T M Z y = mu Z^T K Z y`` with omega^2 = 1 / mu
+(the massless directions get mu = 0; docs/model.md#normal-modes).
 
 Each mode is classified by where its kinetic energy is: the bob's vertical motion and its turn about
 the axis ("bounce-twist"), the bob's sideways motion and tilt ("swing"), or the wire itself ("spring").

@@ -1,4 +1,4 @@
-"""Closed-form spring theory to check the finite-element model against (notes, "References").
+"""Closed-form spring theory to check the finite-element model against (docs/model.md#checks-against-theory).
 
 Notation: d wire diameter, R coil radius, n coils, a helix angle, L wire length,
 EI = E pi d^4/64, GJ = G pi d^4/32.
