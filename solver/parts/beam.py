@@ -6,18 +6,20 @@ the same cubic B-spline basis as the directors: six multipliers per control poin
 authors do. Justification: the constraint has no derivatives, so its Jacobian is the director basis'
 Gram matrix weighted by the directors themselves, which has full row rank whenever the multiplier
 space lies in the director space; and 9 - 6 = 3 coordinates per control point remain, the count of a
-discrete rotation field (a lower multiplier degree would leave spurious director modes).
+discrete rotation field (a lower multiplier degree would leave spurious director modes;
+docs/model.md#weak-orthonormality).
 
 Locking. With the full (p+1)-point Gauss rule the axial and shear terms of a coil this coarse
 (6.4 elements per turn, 56 degrees of arc each) lock: at 128 elements the spring's torsional
-stiffness comes out 2.07 times the open-coil value (it needs 512 elements to converge). The
+stiffness comes out 2.08 times the open-coil value (the full rule needs about 512 elements). The
 axial and shear energy (the Gamma_i terms) is therefore integrated with
 :meth:`wilberviz.solver.discretization.bspline.Mesh.reduced_rule` - one point per element and p - 1 more in the end
 elements, as many points as r' has coefficients: near the Kirchhoff limit the Gamma conditions then
 number about three per control point, the count that leaves the bending modes free, and none of
 r's modes escapes them (with one point per element alone, two hourglass modes free the bob and the
 axial stiffness vanishes). Bending, torsion, inertia and the constraints keep the full rule. At 128
-elements this gives the torsional stiffness within 0.01 % and the axial one within 0.5 % of theory.
+elements this gives the torsional stiffness within 0.02 % and the axial one within 0.5 % of theory
+(docs/model.md#locking-and-the-reduced-rule).
 
 Stabilization. The reduced rule sees Gamma only at its points; between them the discrete r' may drift
 from d1 at no cost. Under the violent motion of the paper's release that drift grows: with the
@@ -27,7 +29,8 @@ jumps tenfold and Newton fails even at dt / 8. ``stabilization`` = eps therefore
 the axial and shear energy onto the full rule, ``W_Gamma = (1 - eps) W_reduced + eps W_full``: the
 drift then costs eps EA, which puts it far above 1/dt, where rho_inf damps it, at the price of a
 stiffening of about eps times the full rule's locking (eps = 0.01, the default of
-:class:`wilberviz.solver.pendulum.params.Discretization`: torsional stiffness +1.4 % against the open-coil value).
+:class:`wilberviz.solver.pendulum.params.Discretization`: torsional stiffness +1.4 % against the open-coil
+value; docs/model.md#stabilization).
 """
 
 from __future__ import annotations

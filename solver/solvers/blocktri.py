@@ -12,12 +12,12 @@ block): panels of 8 pivots, then rank-8 updates whose inner loops run along cont
 vectorized by LLVM. Rows with zero multipliers are skipped and each row's last nonzero is tracked,
 which halves the pendulum's multiply-adds (a block couples to the next one through its last unknowns
 only). Each step's factors are copied into two contiguous streams in the order the solve reads
-them, which a solve - bound by reading them - takes at twice the speed of the scattered rows. No BLAS
-is called: the speed is the compiled code's, the same on every host, where OpenBLAS's band kernels
-vary fourfold between hosts of one machine kind. On the pendulum's matrix (a host whose LAPACK band LU
-is fast) a factorization takes 0.65 (float64) and 0.75 (float32) of BandLU's time, a solve half of
-it. Single precision and its refinement check are BandLU's (see :mod:`wilberviz.solver.solvers.linalg`). A pattern
-whose blocks do not pay (a block over ``max_block`` unknowns, or more than ``max_flop_ratio`` times
+them, which a solve - bound by reading them - reads faster than the scattered rows. No BLAS is
+called: the speed is the compiled code's, the same on every host, where OpenBLAS's band kernels vary
+between hosts of one machine kind. Its speed against BandLU's on the pendulum's matrix is measured by
+``python benchmarks/linalg.py`` (docs/performance.md, "The linear algebra"). Single precision and its
+refinement check are BandLU's (see :mod:`wilberviz.solver.solvers.linalg`). A pattern whose blocks do
+not pay (a block over ``max_block`` unknowns, or more than ``max_flop_ratio`` times
 the band LU's multiply-adds, e.g. a thin band) is handed to a BandLU.
 """
 

@@ -5,19 +5,20 @@ multipliers alike) are ordered along the beam. :func:`band_ordering` finds such 
 sparsity pattern alone (reverse Cuthill-McKee, then a few sweeps that place every unknown at the mean
 position of its neighbours, which interleaves the multipliers with the coordinates they constrain);
 :class:`BandLU` computes it once per pattern and factors every matrix of that pattern with LAPACK's
-``dgbtrf`` (partial pivoting), about three times faster than SuperLU on the same matrix. Matrices
-whose band would be much larger than their nonzeros fall back to SuperLU in the same order.
+``dgbtrf`` (partial pivoting), several times faster than SuperLU on the same matrix (the figures:
+docs/performance.md#why-these-linear-solvers). Matrices whose band would be much larger than their
+nonzeros fall back to SuperLU in the same order.
 
 Single precision (``factor(J, single=True)``): the band is factored in float32 (``sgbtrf``) and solved
 in float32 (``sgbtrs``), which reads half the memory - at the pendulum's size the float64 band is 4 MB,
-and a solve is bound by reading it - and factors in 0.8 of the time. This is for the solves of a simplified
+and a solve is bound by reading it - and factors faster. This is for the solves of a simplified
 Newton iteration, whose residual stays in double precision: the rounding is one more small error of
 the iteration matrix, which changes the contraction, not the converged solution. The first solve after
 each factorization checks it with one step of iterative refinement (residual in float64): if the
 correction exceeds ``single_tolerance`` of the solution (max norm weighted by ``weights``), J is
 factored again in double precision for the rest of its solves. The default 0.05 adds at most about
 that much to the iteration's contraction, against the 0.8 at which the integrator refreshes its
-matrix; at the pendulum's matrix the correction is 1 to 2 %.
+matrix (the correction at the pendulum's matrix: docs/performance.md#why-these-linear-solvers).
 """
 
 from __future__ import annotations
@@ -94,10 +95,10 @@ def single_threaded_blas() -> None:
     """Limit the OpenBLAS libraries loaded in this process (SciPy's, whose LAPACK factors here, and
     NumPy's) to one thread each, once.
 
-    The band factorization and solves gain nothing from a second BLAS thread at this size (measured:
-    dgbtrf 3.9 ms on one thread, 4.1-4.3 ms on two), and the second thread spins on the core the app's
-    GUI and server threads need. Linux only (the libraries are found in /proc/self/maps); elsewhere
-    it does nothing.
+    The band factorization and solves gain nothing from a second BLAS thread at this size
+    (docs/performance.md#why-these-linear-solvers), and the second thread spins on the core the app's
+    GUI and server threads need. Linux only (the libraries are found in /proc/self/maps); elsewhere it
+    does nothing.
     """
     global _blas_limited
     if _blas_limited:

@@ -39,15 +39,15 @@ class StaticState:
 
 def kkt_solve(K: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
     """Solve a sparse saddle-point system with SuperLU (threshold partial pivoting copes with the
-    zero block; equilibrating rows and columns first was measured to change nothing here)."""
+    zero block; equilibrating rows and columns first changes nothing here)."""
     return spla.splu(K.tocsc(), permc_spec="COLAMD").solve(rhs)
 
 
 class _KKTSolver:
     """The Newton matrices of one static solve share a pattern: the block-tridiagonal LU of the
-    integrator (:class:`wilberviz.solver.solvers.blocktri.BlockTriLU`, double precision, partial pivoting; the
-    ordering is computed once), 2.5 ms a factorization against SuperLU's 16 ms; SuperLU where it
-    finds the matrix singular."""
+    integrator (:class:`wilberviz.solver.solvers.blocktri.BlockTriLU`, double precision, partial pivoting;
+    the ordering is computed once), several times faster than SuperLU
+    (docs/performance.md#why-these-linear-solvers); SuperLU where it finds the matrix singular."""
 
     def __init__(self):
         self._lu = BlockTriLU()
