@@ -160,6 +160,7 @@ class Run:
 
     def record(self, s: State) -> tuple[np.ndarray, dict]:
         """The step row (STEP_COLUMNS) of state ``s``."""
+        tol = settings.error_tolerance if settings.rho_inf < 1 else None
         model = self.model
         qb = model.bob_coordinates(s.q)
         E = model.system.energies(s.t, s.q, s.u)
