@@ -153,6 +153,7 @@ class Run:
             q0 = np.array(start_q, dtype=float)
         else:
             q0 = pulled_down(model, self.equilibrium, settings.displacement, settings.twist)
+        tol = settings.error_tolerance if settings.rho_inf < 1 else None
         self.integrator = GeneralizedAlpha(system, settings.dt, settings.rho_inf,
                                            scales=Scales(model.force_scale, model.length_scale, model.mass_scale),
                                            control=halving_control(tol))
@@ -160,7 +161,6 @@ class Run:
 
     def record(self, s: State) -> tuple[np.ndarray, dict]:
         """The step row (STEP_COLUMNS) of state ``s``."""
-        tol = settings.error_tolerance if settings.rho_inf < 1 else None
         model = self.model
         qb = model.bob_coordinates(s.q)
         E = model.system.energies(s.t, s.q, s.u)
