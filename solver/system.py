@@ -1,5 +1,6 @@
 """The system: assembles model parts (:mod:`wilberviz.solver.parts.base`) into one constrained
-mechanical system ``M(q) u' = h(q, u) + load f_load(q) + W(q) la``, ``g(q) = 0`` with sparse matrices.
+mechanical system ``M(q) u' = h(q, u) + load f_load(q) + W(q) la``, ``g(q) = 0`` with sparse matrices
+(docs/model.md#equations-of-motion).
 
 The system owns the index maps: which global coordinates and multipliers each part reads and owns.
 Parts see only their slices and never store global indices, so several systems may share parts.

@@ -2,7 +2,8 @@
 
 The integrator and the statics know nothing about beams or pendulums; any object with these
 functions will do (:class:`wilberviz.solver.system.System`, or a two-line textbook DAE in the tests).
-The equations are ``M(q) u' = h(t, q, u) + W(q) la``, ``g(q) = 0``, ``q' = u``, with W = g_q^T.
+The equations are ``M(q) u' = h(t, q, u) + W(q) la``, ``g(q) = 0``, ``q' = u``, with W = g_q^T
+(docs/model.md#equations-of-motion).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ The integrator knows nothing about beams: it sees a :class:`~wilberviz.solver.so
 (:class:`NewtonOptions`, :class:`Scales`), a linear solver (a
 :class:`~wilberviz.solver.solvers.contracts.LinearSolverFactory`) and a step-size control
 (:mod:`wilberviz.solver.solvers.step_control`). The scheme, with the spectral radius at infinity
-rho_inf (docs/model.md, "Time integration")::
+rho_inf (docs/model.md#generalized-alpha-scheme)::
 
     alpha_m = (2 rho_inf - 1)/(rho_inf + 1), alpha_f = rho_inf/(rho_inf + 1),
     gamma = 1/2 + alpha_f - alpha_m, beta = (gamma + 1/2)^2 / 4
@@ -24,7 +24,8 @@ factorization follow a spring that twists by several radians. Anderson accelerat
 simplified Newton iteration (a small least-squares problem per iteration) keeps the iteration
 converging with an older matrix. The matrix is factored and solved in single precision where the
 linear solver's refinement check passes (``single_precision_solves``; a retried step always uses
-float64). The measured effect of each of these choices is in docs/performance.md.
+float64); docs/model.md#newton-iteration. The measured effect of each of these choices is in
+docs/performance.md (#why-these-linear-solvers and "Earlier findings").
 """
 
 from __future__ import annotations
@@ -331,7 +332,8 @@ class GeneralizedAlpha:
 
     # -- initial state ----------------------------------------------------------------------------
     def initial_state(self, t0: float, q0: np.ndarray, u0: np.ndarray) -> State:
-        """Consistent accelerations and multipliers at t0 from ``[[M, -W], [G, 0]] [v', la] = [h, -g_qq(u, u)]``.
+        """Consistent accelerations and multipliers at t0 from ``[[M, -W], [G, 0]] [v', la] = [h, -g_qq(u, u)]``
+        (docs/model.md#initial-states).
 
         The mass matrix alone may be singular (massless directors); this saddle-point matrix is not.
         The velocity term of the acceleration-level constraint is taken by a central difference of
