@@ -18,7 +18,7 @@ A TOML file overrides any subset, section by section::
 >>> p.with_values(bob={"eccentricity": -0.001})
 Traceback (most recent call last):
 ...
-solver.params.ParameterError: bob.eccentricity = -0.001 is out of range: must lie in [0.0029625, 0.0300375] m (the nut must stay on its screw)
+wilberviz.solver.pendulum.params.ParameterError: bob.eccentricity = -0.001 is out of range: must lie in [0.0029625, 0.0300375] m (the nut must stay on its screw)
 """
 
 from __future__ import annotations
