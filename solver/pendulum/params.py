@@ -30,25 +30,72 @@ from pathlib import Path
 from typing import Any
 
 
+@dataclass(frozen=True)
+class Bounds:
+    """The valid range of one named value, as its validation states it (SI units).
+
+    ``lo``/``hi`` may be None (unbounded); ``lo_open`` says whether ``lo`` itself is excluded (``hi`` is
+    always included). ``str()`` is the validation's one-line message; :meth:`for_option` says the same
+    range under a command-line option's name and in its units, so that no caller restates the range.
+
+    >>> b = Bounds("bob.eccentricity", 0.031, 0.0029625, 0.0300375, lo_open=False, unit="m", why="on the screw")
+    >>> str(b)
+    'bob.eccentricity = 0.031 is out of range: must lie in [0.0029625, 0.0300375] m (on the screw)'
+    >>> b.for_option("--eccentricity", scale=1e3, unit="mm")
+    '--eccentricity 31 mm is out of range: must lie in [2.9625, 30.0375] mm (on the screw)'
+    """
+
+    name: str
+    value: float
+    lo: float | None
+    hi: float | None
+    lo_open: bool = True
+    unit: str = ""
+    why: str = ""
+
+    def contains(self, value: float) -> bool:
+        lo, hi = self.lo, self.hi
+        return (math.isfinite(value) and not (lo is not None and (value <= lo if self.lo_open else value < lo))
+                and not (hi is not None and value > hi))
+
+    def range_text(self, scale: float = 1.0, unit: str | None = None) -> str:
+        """"must lie in [lo, hi] unit (why)", the bounds times ``scale`` (> 0) in ``unit`` (default: own)."""
+        unit = self.unit if unit is None else unit
+        lo = None if self.lo is None else self.lo * scale
+        hi = None if self.hi is None else self.hi * scale
+        if hi is None:
+            rng = f"must be {'>' if self.lo_open else '>='} {lo:g}"
+        elif lo is None:
+            rng = f"must be <= {hi:g}"
+        else:
+            rng = f"must lie in {'(' if self.lo_open else '['}{lo:g}, {hi:g}]"
+        return rng + (f" {unit}" if unit else "") + (f" ({self.why})" if self.why else "")
+
+    def for_option(self, option: str, scale: float = 1.0, unit: str | None = None) -> str:
+        """The message for a command-line ``option`` whose value is ``scale`` times this one, in ``unit``."""
+        u = self.unit if unit is None else unit
+        return f"{option} {self.value * scale:g}{' ' + u if u else ''} is out of range: {self.range_text(scale, unit)}"
+
+    def __str__(self) -> str:
+        return f"{self.name} = {self.value:g} is out of range: {self.range_text()}"
+
+
 class ParameterError(ValueError):
-    """A parameter outside its valid range; the message is one line naming it and the range."""
+    """A parameter outside its valid range; the message is one line naming it and the range, and
+    ``bounds`` (a :class:`Bounds`, or None for errors that are not a range) holds the range itself."""
+
+    def __init__(self, message: str, bounds: Bounds | None = None):
+        super().__init__(message)
+        self.bounds = bounds
 
 
 def _check_range(name: str, value: float, lo: float | None, hi: float | None,
                  lo_open: bool = True, unit: str = "", why: str = "") -> None:
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
         raise ParameterError(f"{name} = {value!r} must be a finite number")
-    bad = (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi)
-    if bad:
-        if hi is None:
-            rng = f"must be {'>' if lo_open else '>='} {lo:g}"
-        elif lo is None:
-            rng = f"must be <= {hi:g}"
-        else:
-            rng = f"must lie in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
-        unit_s = f" {unit}" if unit else ""
-        why_s = f" ({why})" if why else ""
-        raise ParameterError(f"{name} = {value:g} is out of range: {rng}{unit_s}{why_s}")
+    b = Bounds(name, value, lo, hi, lo_open, unit, why)
+    if not b.contains(value):
+        raise ParameterError(str(b), b)
 
 
 @dataclass(frozen=True)

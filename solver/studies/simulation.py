@@ -17,6 +17,7 @@ import numpy as np
 
 from ..solvers.generalized_alpha import GeneralizedAlpha, Scales, State, StepError, halving_control
 from ..pendulum.model import Z, Pendulum
+from ..pendulum.params import Bounds
 from ..solvers.statics import ConvergenceError
 
 START_MODES = ("unloaded", "equilibrium")
@@ -25,7 +26,13 @@ STEP_COLUMNS = ("t", "x", "y", "z", "alpha", "beta", "gamma") + ENERGY_KEYS + ("
 
 
 class SimulationError(RuntimeError):
-    """Bad run settings or a failed run; the message is one line."""
+    """Bad run settings or a failed run; the message is one line. For a bad setting, ``setting`` names
+    the :class:`RunSettings` field and ``bounds`` holds its valid range (a :class:`Bounds`; None where
+    the setting is not a number), so that a caller can say it in its own words and units."""
+
+    def __init__(self, message: str, setting: str | None = None, bounds: Bounds | None = None):
+        super().__init__(message)
+        self.setting, self.bounds = setting, bounds
 
 
 @dataclass(frozen=True)
@@ -52,24 +59,24 @@ class RunSettings:
     error_tolerance: float | None = 3e-5   # [m] local error estimate above which a step is split (see above)
 
     def validate(self) -> None:
-        if not (math.isfinite(self.dt) and self.dt > 0):
-            raise SimulationError(f"dt = {self.dt:g} is out of range: must be > 0")
-        if not (math.isfinite(self.t_end) and self.t_end > 0):
-            raise SimulationError(f"t_end = {self.t_end:g} is out of range: must be > 0")
-        if self.dt > self.t_end:
-            raise SimulationError(f"dt = {self.dt:g} is out of range: must be <= t_end = {self.t_end:g}")
-        if not (0.0 <= self.rho_inf <= 1.0):
-            raise SimulationError(f"rho_inf = {self.rho_inf:g} is out of range: must lie in [0, 1]")
+        """Raise :class:`SimulationError` (with the setting's :class:`Bounds`) for the first setting out
+        of range (SI units, radians)."""
+        def check(b: Bounds) -> None:
+            if not b.contains(b.value):
+                raise SimulationError(str(b), b.name, b)
+
+        check(Bounds("dt", self.dt, 0.0, None, unit="s"))
+        check(Bounds("t_end", self.t_end, 0.0, None, unit="s"))
+        check(Bounds("dt", self.dt, 0.0, self.t_end, unit="s", why="at most t_end"))
+        check(Bounds("rho_inf", self.rho_inf, 0.0, 1.0, lo_open=False))
         if self.start not in START_MODES:
-            raise SimulationError(f"start = {self.start!r} is not a start mode: must be one of {', '.join(START_MODES)}")
-        if not (math.isfinite(self.displacement) and abs(self.displacement) <= 0.2):
-            raise SimulationError(f"displacement = {self.displacement:g} m is out of range: must lie in [-0.2, 0.2] m")
-        if not (math.isfinite(self.twist) and abs(self.twist) <= 4 * math.pi):
-            raise SimulationError(f"twist = {self.twist:g} rad is out of range: must lie in [-4 pi, 4 pi] rad")
-        if self.error_tolerance is not None and not (math.isfinite(self.error_tolerance) and self.error_tolerance > 0):
-            raise SimulationError(f"error_tolerance = {self.error_tolerance:g} m is out of range: must be > 0")
-        if not (math.isfinite(self.fps) and 0 < self.fps <= 1.0 / self.dt):
-            raise SimulationError(f"fps = {self.fps:g} is out of range: must lie in (0, 1/dt = {1 / self.dt:g}]")
+            raise SimulationError(f"start = {self.start!r} is not a start mode: must be one of {', '.join(START_MODES)}",
+                                  "start")
+        check(Bounds("displacement", self.displacement, -0.2, 0.2, lo_open=False, unit="m"))
+        check(Bounds("twist", self.twist, -4 * math.pi, 4 * math.pi, lo_open=False, unit="rad", why="two turns either way"))
+        if self.error_tolerance is not None:
+            check(Bounds("error_tolerance", self.error_tolerance, 0.0, None, unit="m"))
+        check(Bounds("fps", self.fps, 0.0, 1.0 / self.dt, why="at most one frame per time step, 1/dt"))
 
     @property
     def steps(self) -> int:
