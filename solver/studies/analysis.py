@@ -6,6 +6,11 @@ envelopes are the moduli of the analytic signals (Hilbert transform), smoothed o
 period. For the ideal beating of two normal modes, z ~ cos(W t) cos(w t) and alpha ~ sin(W t) sin(w t):
 the envelopes |cos W t| and |sin W t| repeat with the exchange period T = pi / W = 2 pi / (w+ - w-),
 and the twisting envelope peaks T/2 after the bouncing one, a phase shift of pi/2 in W t.
+
+The energies that trade places are those of the two uncoupled oscillators of the lumped model
+(:mod:`.lumped`, Berg & Marshall): :func:`uncoupled_energies`, the one place they are written (the
+paper's Fig. 3 claim, the tuning runs of :mod:`.tune` and the app's energy plot all take them from
+here), and :func:`twist_share`, the fraction of their sum in twisting.
 """
 
 from __future__ import annotations
@@ -24,6 +29,40 @@ def envelope(t: np.ndarray, x: np.ndarray, carrier_period: float) -> np.ndarray:
     n = max(1, int(round(carrier_period / dt)))
     kernel = np.ones(n) / n
     return np.convolve(np.pad(y, (n, n), mode="edge"), kernel, mode="same")[n:-n]
+
+
+def uncoupled_energies(z, theta, k: float, delta: float, kinetic_z, kinetic_theta):
+    """(E_b, E_t) [J]: the bouncing and the twisting energy of the lumped model's uncoupled oscillators,
+    ``E_b = T_z + k z^2/2`` and ``E_t = T_theta + delta theta^2/2`` (docs/model.md, "Energies").
+
+    ``z`` [m] and ``theta`` [rad] are measured from the static equilibrium, ``k`` [N/m] and ``delta``
+    [N m/rad] are the loaded spring's tangent stiffnesses (:func:`wilberviz.solver.pendulum.model.tuning`), and
+    ``kinetic_z``, ``kinetic_theta`` [J] the kinetic energies of the bounce and the twist: ``m z'^2/2``
+    and ``I theta'^2/2`` (:func:`uncoupled_energies_of_motion`), or the FE bob's translational and
+    rotational kinetic energies, which the app plots. Arrays or scalars.
+
+    >>> uncoupled_energies(0.01, 0.1, 2.0, 1e-3, 0.5, 0.25)
+    (0.5001, 0.250005)
+    """
+    return kinetic_z + 0.5 * k * z**2, kinetic_theta + 0.5 * delta * theta**2
+
+
+def uncoupled_energies_of_motion(z, zdot, theta, thetadot, m: float, I: float, k: float, delta: float):
+    """:func:`uncoupled_energies` of a motion (z, theta) with rates ``zdot`` [m/s], ``thetadot`` [rad/s]
+    of the lumped model with mass ``m`` [kg] and axial inertia ``I`` [kg m^2]: ``E_b = m z'^2/2 + k z^2/2``,
+    ``E_t = I theta'^2/2 + delta theta^2/2``."""
+    return uncoupled_energies(z, theta, k, delta, 0.5 * m * zdot**2, 0.5 * I * thetadot**2)
+
+
+def twist_share(E_b, E_t):
+    """E_t / (E_b + E_t): the fraction of the uncoupled energies in twisting (0 where both vanish)."""
+    return E_t / np.maximum(E_b + E_t, 1e-300)
+
+
+def potential_above(E: dict, E_ref: dict) -> float:
+    """The potential energy of the energies ``E`` (``System.energies``: strain, paper eq. (2), plus
+    gravity on the wire and the bob) above that of ``E_ref`` (the static equilibrium's) [J]."""
+    return (E["E_strain"] + E["E_grav"]) - (E_ref["E_strain"] + E_ref["E_grav"])
 
 
 @dataclass
@@ -49,9 +88,8 @@ def _extrema(t, env, distance):
 def beat_summary(t, z, alpha, vz, omega_z, z_eq, alpha_eq, m, I_zz, k, delta, carrier_period) -> BeatSummary:
     """Envelope extrema, exchange period, phase shift (units of pi) and energy moved into twisting.
 
-    Bounce and twist energies are those of the uncoupled oscillators,
-    ``E_b = m vz^2/2 + k (z - z_eq)^2/2`` and ``E_t = I_zz omega_z^2/2 + delta (alpha - alpha_eq)^2/2``;
-    the fraction is max_t E_t / (E_b + E_t).
+    Bounce and twist energies are those of the uncoupled oscillators (:func:`uncoupled_energies_of_motion`
+    of z - z_eq, alpha - alpha_eq with mass m and inertia I_zz); the fraction is max_t E_t / (E_b + E_t).
     """
     dt = t[1] - t[0]
     ez = envelope(t, z - z_eq, carrier_period)
@@ -78,9 +116,8 @@ def beat_summary(t, z, alpha, vz, omega_z, z_eq, alpha_eq, m, I_zz, k, delta, ca
         if lags:
             # W = pi / T, so a lag L is a shift W L = pi L / T: in units of pi, L / T (T/2 -> 0.5)
             phase = float(np.mean(lags) / period)
-    Eb = 0.5 * m * vz**2 + 0.5 * k * (z - z_eq) ** 2
-    Et = 0.5 * I_zz * omega_z**2 + 0.5 * delta * (alpha - alpha_eq) ** 2
-    frac = float(np.max(Et / np.maximum(Eb + Et, 1e-300)))
+    Eb, Et = uncoupled_energies_of_motion(z - z_eq, vz, alpha - alpha_eq, omega_z, m, I_zz, k, delta)
+    frac = float(np.max(twist_share(Eb, Et)))
     return BeatSummary(period, zmax, zmin, amax, amin, phase, frac)
 
 

@@ -18,9 +18,12 @@ displacement grows linearly along it).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+
+from ..pendulum.bob import mass_properties
+from ..pendulum.params import Bob
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,15 @@ class LumpedModel:
         """The effective inertia with equal uncoupled frequencies: delta m / k."""
         return self.delta * self.m / self.k
 
+    def with_bob_inertia(self, old: float, new: float) -> LumpedModel:
+        """The same spring and bob mass with the bob's axial inertia ``old`` replaced by ``new``
+        [kg m^2]: moving the nuts changes I only, ``I - old + new`` (the wire's third stays).
+
+        >>> LumpedModel(m=1.0, I=3.0, k=4.0, delta=4.0, coupling=0.4).with_bob_inertia(2.0, 1.0).I
+        2.0
+        """
+        return replace(self, I=self.I - old + new)
+
     def simulate(self, t: np.ndarray, z0: float = 0.0, theta0: float = 0.0, zdot0: float = 0.0,
                  thetadot0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(z(t), theta(t)) exactly, by modal superposition (instant for any t)."""
@@ -108,3 +120,35 @@ def identify(model, tune) -> LumpedModel:
     R = model.params.spring.coil_radius
     return LumpedModel(m=mp.mass + m_wire / 3, I=mp.Theta[2, 2] + m_wire * R**2 / 3,
                        k=tune.k, delta=tune.delta, coupling=tune.coupling)
+
+
+@dataclass(frozen=True)
+class AvoidedCrossing:
+    """The lumped model's frequencies [Hz] against the nut eccentricity [m]: the normal frequencies
+    f- < f+ and the uncoupled f_z = sqrt(k/m)/2 pi, f_theta = sqrt(delta/I)/2 pi, which cross where the
+    pendulum is tuned while f- and f+ do not (their closest approach is there; docs/model.md,
+    "Lumped model" and "Tuning and the phase shift")."""
+
+    eccentricity: np.ndarray      # [m]
+    lower: np.ndarray             # f- [Hz]
+    upper: np.ndarray             # f+ [Hz]
+    bounce: np.ndarray            # f_z [Hz], the same for every e (the nuts do not change the mass)
+    twist: np.ndarray             # f_theta [Hz]
+
+    @property
+    def closest_approach(self) -> float:
+        """The e [m] of the grid where f+ - f- is least."""
+        return float(self.eccentricity[np.argmin(self.upper - self.lower)])
+
+
+def avoided_crossing(lumped: LumpedModel, bob: Bob, eccentricities) -> AvoidedCrossing:
+    """:class:`AvoidedCrossing` of ``lumped`` (identified with the nuts of ``bob``) over
+    ``eccentricities`` [m]: only the bob's axial inertia moves with e (:meth:`LumpedModel.with_bob_inertia`)."""
+    es = np.asarray(eccentricities, dtype=float)
+    I_bob = mass_properties(bob).Theta[2, 2]
+    rows = []
+    for e in es:
+        L = lumped.with_bob_inertia(I_bob, mass_properties(replace(bob, eccentricity=float(e))).Theta[2, 2])
+        rows.append(L.frequencies + L.uncoupled_frequencies)
+    f = np.array(rows, dtype=float).reshape(-1, 4)
+    return AvoidedCrossing(es, f[:, 0], f[:, 1], f[:, 2], f[:, 3])

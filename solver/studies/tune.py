@@ -8,7 +8,7 @@ twisting in short runs released from the equilibrium pulled down a little.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -16,6 +16,7 @@ from scipy.optimize import minimize_scalar
 from scipy.signal import find_peaks
 
 from ..pendulum.bob import eccentricity_for_inertia, mass_properties
+from .analysis import twist_share, uncoupled_energies_of_motion
 from .lumped import LumpedModel, identify
 from ..pendulum.params import Parameters
 from ..pendulum.model import ALPHA, Z, Pendulum, tuning
@@ -38,22 +39,21 @@ def exchange_run(params: Parameters, eq: StaticState, e: float, lumped: LumpedMo
                  displacement: float = 5e-3, dt: float = 2.5e-3) -> ExchangeRun:
     """Release the FE pendulum with eccentricity ``e`` from the equilibrium pulled down by
     ``displacement`` and measure the energy moved into twisting: the energies of the uncoupled
-    oscillators, ``E_b = m z'^2/2 + k z^2/2`` and ``E_t = I alpha'^2/2 + delta alpha^2/2`` (lumped model's
-    m, I, k, delta), their ratio at its largest, and the time of that largest (half a beat)."""
+    oscillators (:func:`.analysis.uncoupled_energies_of_motion` with the lumped model's m, k, delta
+    and its I moved to the nuts at ``e``), their ratio at its largest, and the time of that largest
+    (half a beat)."""
     model = Pendulum(params.with_values(bob={"eccentricity": e}))
     run = Run(model, RunSettings(t_end=t_end, dt=dt, start="equilibrium", displacement=displacement), equilibrium=eq)
     traj, err = collect(run)
     if err is not None:
         raise err
     qb_eq = model.bob_coordinates(eq.q)
-    I_eff = lumped.I - mass_properties(params.bob).Theta[2, 2] + model.mass_properties.Theta[2, 2]
+    I_eff = lumped.with_bob_inertia(mass_properties(params.bob).Theta[2, 2], model.mass_properties.Theta[2, 2]).I
     t = traj.t
     z = traj.column("z") - qb_eq[Z]
     a = traj.column("alpha") - qb_eq[ALPHA]
     vz, va = np.gradient(z, t), np.gradient(a, t)
-    Eb = 0.5 * lumped.m * vz**2 + 0.5 * lumped.k * z**2
-    Et = 0.5 * I_eff * va**2 + 0.5 * lumped.delta * a**2
-    ratio = Et / np.maximum(Eb + Et, 1e-300)
+    ratio = twist_share(*uncoupled_energies_of_motion(z, vz, a, va, lumped.m, I_eff, lumped.k, lumped.delta))
     # smooth over a carrier period: the split between the two uncoupled energies oscillates with it
     n = max(1, int(round(1.0 / (lumped.frequencies[0] * (t[1] - t[0])))))
     smooth = np.convolve(np.pad(ratio, (n, n), mode="edge"), np.ones(n) / n, mode="same")[n:-n]
@@ -126,7 +126,7 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, xatol: f
     runs += [final, paper]
     say(f"tuned e = {e_best * 1e3:.3f} mm: {100 * final.exchange_fraction:.2f} %; "
         f"paper inertia (e = {e_paper * 1e3:.2f} mm): {100 * paper.exchange_fraction:.2f} %")
-    lumped_paper = replace(lumped, I=lumped.I - model.mass_properties.Theta[2, 2] + PAPER_INERTIA_ZZ)
+    lumped_paper = lumped.with_bob_inertia(model.mass_properties.Theta[2, 2], PAPER_INERTIA_ZZ)
     return TuneResult(e_best, final.inertia_zz, final.beat_period, final.exchange_fraction, PAPER_INERTIA_ZZ,
                       paper.exchange_fraction, e0, lumped, lumped_paper.exchange_fraction, runs)
 
