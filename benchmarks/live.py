@@ -98,8 +98,8 @@ def delivery(app: App, seconds: float) -> None:
     frames = shown1 - shown0
     print(f"  {frames / (t1 - t0):.1f} frames/s pushed; one tab was sent {(b1 - b0) / 1e6 / (t1 - t0):.2f} MB/s in "
           f"{n1 - n0} websocket messages = {(b1 - b0) / max(frames, 1) / 1e3:.1f} kB per frame "
-          f"(spring detail 'normal': {app.tube.samples * app.tube.sides} vertices = "
-          f"{app.tube.samples * app.tube.sides * 12 / 1e3:.1f} kB of float32)", flush=True)
+          f"(spring detail 'normal': {app.scene.tube.samples * app.scene.tube.sides} vertices = "
+          f"{app.scene.tube.samples * app.scene.tube.sides * 12 / 1e3:.1f} kB of float32)", flush=True)
 
 
 def latency(app: App) -> None:

@@ -25,8 +25,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from wilberviz.solver.solvers.generalized_alpha import StepError
+from wilberviz.solver.pendulum.bob import mass_properties
 from wilberviz.solver.pendulum.params import ParameterError, Parameters
 from wilberviz.solver.pendulum.model import ALPHA, Z, Pendulum, StaticState, Tuning, statics_key, tuning
+from wilberviz.solver.studies.lumped import LumpedModel, identify
 from wilberviz.solver.studies.simulation import Frame, Run, RunSettings, SimulationError, pulled_down
 from wilberviz.solver.solvers.statics import ConvergenceError
 
@@ -62,7 +64,8 @@ class LiveSettings:
                             f"must lie in [{lo * 1e3:g}, {hi * 1e3:g}] mm")
         lo, hi = TWIST_RANGE
         if not (math.isfinite(self.twist) and lo <= self.twist <= hi):
-            raise LiveError(f"twist = {math.degrees(self.twist):g} deg is out of range: must lie in [-180, 180] deg")
+            raise LiveError(f"twist = {math.degrees(self.twist):g} deg is out of range: must lie in "
+                            f"[{math.degrees(lo):g}, {math.degrees(hi):g}] deg")
         self.run_settings().validate()
 
     def run_settings(self) -> RunSettings:
@@ -72,13 +75,15 @@ class LiveSettings:
 
 
 class Statics:
-    """Static equilibria and tunings, computed once per :func:`wilberviz.solver.pendulum.model.statics_key` (thread safe):
-    moving the nuts does not change the equilibrium, so a restart after the slider needs no static solve."""
+    """Static equilibria, tunings and lumped models, computed once per
+    :func:`~wilberviz.solver.pendulum.model.statics_key` (thread safe): moving the nuts does not change
+    the equilibrium, so a restart after the slider needs no static solve."""
 
     def __init__(self):
         self._lock = threading.Lock()
         self._eq: dict = {}
         self._tuning: dict = {}
+        self._lumped: dict = {}
         self._start: dict = {}
 
     def equilibrium(self, model: Pendulum) -> StaticState:
@@ -93,7 +98,8 @@ class Statics:
         eq = self.equilibrium(model)
         with self._lock:
             if key not in self._tuning:
-                self._tuning[key] = tuning(model, eq)
+                self._tuning[key] = tune = tuning(model, eq)
+                self._lumped[key] = (identify(model, tune), model.mass_properties.Theta[2, 2])
             return self._tuning[key]
 
     def start_q(self, model: Pendulum, live: "LiveSettings") -> np.ndarray | None:
@@ -112,6 +118,15 @@ class Statics:
 
     def cached_tuning(self, params: Parameters) -> Tuning | None:
         return self._tuning.get(statics_key(params))
+
+    def lumped(self, params: Parameters) -> LumpedModel | None:
+        """The lumped model of ``params`` once its tuning is known (else None): identified once per
+        statics, with the bob's inertia of ``params``' nuts (:meth:`LumpedModel.with_bob_inertia`)."""
+        entry = self._lumped.get(statics_key(params))
+        if entry is None:
+            return None
+        L, I_bob = entry
+        return L.with_bob_inertia(I_bob, mass_properties(params.bob).Theta[2, 2])
 
 
 class Worker(threading.Thread):
