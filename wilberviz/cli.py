@@ -7,8 +7,6 @@ import math
 import os
 import signal
 import sys
-import threading
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -31,23 +29,36 @@ def fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+def option_error(exc: Exception, option: str, scale: float = 1.0, unit: str | None = None) -> str:
+    """The message of a validation error (:class:`ParameterError` or ``SimulationError``) for the
+    command-line ``option`` whose value is ``scale`` times the validated one, in ``unit``: the range
+    comes from the validation's own bounds, never restated here."""
+    bounds = getattr(exc, "bounds", None)
+    if bounds is not None:
+        return bounds.for_option(option, scale, unit)
+    setting = getattr(exc, "setting", None)
+    msg = str(exc)
+    if setting and msg.startswith(setting + " = "):
+        return f"{option} {msg[len(setting) + 3:]}"
+    return f"{option}: {msg}"
+
+
 def build_parameters(config: Optional[Path], eccentricity_mm: Optional[float], elements: Optional[int]) -> Parameters:
     """The config file's (or the paper's) parameters with the command-line overrides, validated."""
     try:
         params = load_parameters(config)
-        if eccentricity_mm is not None:
-            lo, hi = params.bob.eccentricity_range
-            if not (lo * 1e3 - 1e-9 <= eccentricity_mm <= hi * 1e3 + 1e-9):
-                fail(f"--eccentricity {eccentricity_mm:g} mm is out of range: must lie in "
-                     f"[{lo * 1e3:g}, {hi * 1e3:g}] mm (the nut must stay on its screw)")
-            params = params.with_values(bob={"eccentricity": eccentricity_mm * 1e-3})
-        if elements is not None:
-            try:
-                params = params.with_values(discretization={"elements": elements})
-            except ParameterError as exc:
-                fail(f"--elements: {exc}")
     except ParameterError as exc:
         fail(str(exc))
+    if eccentricity_mm is not None:
+        try:
+            params = params.with_values(bob={"eccentricity": eccentricity_mm * 1e-3})
+        except ParameterError as exc:
+            fail(option_error(exc, "--eccentricity", 1e3, "mm"))
+    if elements is not None:
+        try:
+            params = params.with_values(discretization={"elements": elements})
+        except ParameterError as exc:
+            fail(f"--elements: {exc}")
     return params
 
 
@@ -104,9 +115,15 @@ def info(
 StartOpt = typer.Option("unloaded", "--start", help="unloaded (the paper's release) or equilibrium.")
 TEndOpt = typer.Option(20.0, "--t-end", help="End time [s].")
 DtOpt = typer.Option(5e-4, "--dt", help="Time step [s].")
-RhoOpt = typer.Option(0.5, "--rho-inf", help="Spectral radius at infinity, in [0, 1].")
+RhoOpt = typer.Option(0.5, "--rho-inf", help="Spectral radius at infinity of the generalized-alpha scheme (1: no damping).")
 DispOpt = typer.Option(0.0, "--displacement", help="Pull-down from equilibrium [mm] (--start equilibrium).")
 TwistOpt = typer.Option(0.0, "--twist", help="Turn from equilibrium [deg] (--start equilibrium).")
+
+
+# RunSettings field -> (option, option value per SI value, option unit)
+SETTING_OPTIONS = {"t_end": ("--t-end", 1.0, None), "dt": ("--dt", 1.0, None), "rho_inf": ("--rho-inf", 1.0, None),
+                   "start": ("--start", 1.0, None), "displacement": ("--displacement", 1e3, "mm"),
+                   "twist": ("--twist", 180 / math.pi, "deg"), "fps": ("--fps", 1.0, None)}
 
 
 def run_settings(t_end, dt, rho_inf, start, displacement_mm, twist_deg, fps=60.0):
@@ -118,16 +135,8 @@ def run_settings(t_end, dt, rho_inf, start, displacement_mm, twist_deg, fps=60.0
     try:
         st.validate()
     except SimulationError as exc:
-        msg = str(exc)
-        for name, opt in (("t_end", "--t-end"), ("dt", "--dt"), ("rho_inf", "--rho-inf"), ("start", "--start"),
-                          ("fps", "--fps")):
-            if msg.startswith(name + " "):
-                msg = opt + msg[len(name):]
-        if msg.startswith("displacement"):
-            msg = f"--displacement {displacement_mm:g} mm is out of range: must lie in [-200, 200] mm"
-        if msg.startswith("twist"):
-            msg = f"--twist {twist_deg:g} deg is out of range: must lie in [-720, 720] deg"
-        fail(msg)
+        option, scale, unit = SETTING_OPTIONS.get(exc.setting, (exc.setting, 1.0, None))
+        fail(option_error(exc, option, scale, unit))
     if start == "unloaded" and (displacement_mm or twist_deg):
         fail("--displacement and --twist apply to --start equilibrium only")
     return st
@@ -144,41 +153,28 @@ def output_stem(out: Path) -> Path:
     return stem
 
 
-@contextmanager
-def ctrl_c_between_steps():
-    """While active, Ctrl-C (SIGINT) sets a flag that the run checks between time steps, instead of
-    raising KeyboardInterrupt wherever Python happens to be (inside a compiled kernel it would come
-    out as a SystemError). Yields the flag's ``is_set``."""
-    hit = threading.Event()
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: hit.set())
+def simulated(params, st, label: str, sink=None):
+    """:func:`wilberviz.progress.run_with_progress`; a run that cannot be prepared is a one-line error."""
+    from wilberviz.solver.studies.simulation import SimulationError
+
+    from .progress import run_with_progress
+
     try:
-        yield hit.is_set
-    finally:
-        signal.signal(signal.SIGINT, previous)
+        return run_with_progress(params, st, label, sink)
+    except SimulationError as exc:
+        fail(str(exc))
 
 
 def run_to_files(params, st, stem: Path, label: str = "simulating"):
     """Simulate with a progress bar and write STEM.csv and STEM.npz (also after Ctrl-C or a failed step)."""
-    from wilberviz.solver.pendulum.model import Pendulum
-    from wilberviz.solver.studies.simulation import Run, SimulationError, collect
-
-    from .progress import Progress
-
-    model = Pendulum(params)
-    try:
-        run = Run(model, st)
-    except SimulationError as exc:
-        fail(str(exc))
-    bar = Progress(st.t_end, st.steps, label)
-    with ctrl_c_between_steps() as interrupted:
-        traj, error = collect(run, progress=bar, stop=interrupted)
-    bar.close()
+    done = simulated(params, st, label)
+    traj = done.trajectory
     traj.write_csv(stem.with_suffix(".csv"))
     traj.write_npz(stem.with_suffix(".npz"))
     typer.echo(f"wrote {stem.with_suffix('.csv')} and {stem.with_suffix('.npz')} "
                f"({len(traj.steps)} steps, {len(traj.frame_steps)} frames, {traj.wall_seconds:.1f} s wall)", err=True)
-    end_of_run(traj, error, "the files hold")
-    return model, run, traj
+    end_of_run(traj, done.error, "the files hold")
+    return done
 
 
 def end_of_run(traj, error, holder: str) -> None:
@@ -231,10 +227,11 @@ def paper(
         fail(f"--out {out}: directory is not writable")
     params = build_parameters(config, None, None)
     from .paper import reproduce_fig3
+    from .progress import ctrl_c_between_steps
 
     try:
-        with ctrl_c_between_steps() as interrupted:
-            summary = reproduce_fig3(params, st, out, stop=interrupted)
+        with ctrl_c_between_steps():         # also between the runs: each run checks the same flag
+            summary = reproduce_fig3(params, st, out)
     except RuntimeError as exc:
         fail(str(exc))
     except KeyboardInterrupt:
@@ -265,29 +262,18 @@ def record(
         fail(problem)
     st = run_settings(t_end, dt, rho_inf, start, displacement, twist, fps)
     params = build_parameters(config, eccentricity, elements)
-    from wilberviz.solver.pendulum.model import Pendulum
-    from wilberviz.solver.studies.simulation import Run, SimulationError, collect
+    from wilberviz.solver.pendulum.model import ALPHA, Z
 
-    from .progress import Progress
     from .record import RrdLogger
 
-    model = Pendulum(params)
-    try:
-        run = Run(model, st)
-    except SimulationError as exc:
-        fail(str(exc))
-    eq = model.bob_coordinates(run.equilibrium.q)
-    logger = RrdLogger(out, model, st, z_equilibrium=eq[2], alpha_equilibrium=eq[3])
-    bar = Progress(st.t_end, st.steps, "recording")
-    try:
-        with ctrl_c_between_steps() as interrupted:
-            traj, error = collect(run, progress=bar, on_frame=logger, stop=interrupted)
-    finally:
-        logger.close()
-    bar.close()
+    def open_logger(run):
+        eq = run.model.bob_coordinates(run.equilibrium.q)
+        return RrdLogger(out, run.model, st, z_equilibrium=eq[Z], alpha_equilibrium=eq[ALPHA])
+
+    done = simulated(params, st, "recording", sink=open_logger)
     size = out.stat().st_size / 1e6
-    typer.echo(f"wrote {out} ({logger.frames} frames, {size:.1f} MB); replay: wilberviz replay {out}", err=True)
-    end_of_run(traj, error, f"{out} holds")
+    typer.echo(f"wrote {out} ({done.sink.frames} frames, {size:.1f} MB); replay: wilberviz replay {out}", err=True)
+    end_of_run(done.trajectory, done.error, f"{out} holds")
 
 
 @app.command()

@@ -12,9 +12,9 @@ from wilberviz.solver.studies.analysis import beat_summary
 from wilberviz.solver.pendulum.bob import mass_properties
 from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.pendulum.model_card import model_card
-from wilberviz.solver.studies.simulation import Run, RunSettings, collect
+from wilberviz.solver.studies.simulation import RunSettings
 
-from .progress import Progress
+from .progress import run_with_progress
 
 try:  # the figure's only use of matplotlib (the core runs without it): checked before the runs
     import matplotlib
@@ -24,19 +24,15 @@ except ModuleNotFoundError as exc:
     sys.exit('error: wilberviz paper draws its figure with matplotlib: pip install "wilberviz[plots]"')
 
 
-def _run(params: Parameters, st: RunSettings, label: str, stop=None):
-    from wilberviz.solver.pendulum.model import Pendulum
-
-    model = Pendulum(params)
-    run = Run(model, st)
-    bar = Progress(st.t_end, st.steps, label)
-    traj, error = collect(run, progress=bar, stop=stop)
-    bar.close()
-    if isinstance(error, KeyboardInterrupt):
-        raise error
-    if error is not None:
-        raise RuntimeError(f"{label}: {error}")
-    return model, run, traj
+def _run(params: Parameters, st: RunSettings, label: str):
+    """A whole run (:func:`wilberviz.progress.run_with_progress`): Ctrl-C raises KeyboardInterrupt, a
+    failed step RuntimeError, since the figure needs whole runs."""
+    done = run_with_progress(params, st, label)
+    if isinstance(done.error, KeyboardInterrupt):
+        raise done.error
+    if done.error is not None:
+        raise RuntimeError(f"{label}: {done.error}")
+    return done.model, done.run, done.trajectory
 
 
 def _summary(traj, run, card, I_zz: float) -> dict:
@@ -51,7 +47,9 @@ def _summary(traj, run, card, I_zz: float) -> dict:
     return s.to_json()
 
 
-def reproduce_fig3(params: Parameters, st: RunSettings, out: Path, stop=None) -> dict:
+def reproduce_fig3(params: Parameters, st: RunSettings, out: Path) -> dict:
+    """Both runs, fig3.csv, fig3.png and summary.json in ``out``; the summary is returned. Run inside
+    :func:`wilberviz.progress.ctrl_c_between_steps` to let Ctrl-C stop it between time steps."""
     card, _, _ = model_card(params)
     runs = {"paper": params}
     if card.tuning_eccentricity_mm is not None:
@@ -60,7 +58,7 @@ def reproduce_fig3(params: Parameters, st: RunSettings, out: Path, stop=None) ->
         print("the model's tuning inertia is out of the nuts' reach: only the paper's run", file=sys.stderr)
     results = {}
     for name, p in runs.items():
-        model, run, traj = _run(p, st, f"{name} run (e = {p.bob.eccentricity * 1e3:.3f} mm)", stop)
+        model, run, traj = _run(p, st, f"{name} run (e = {p.bob.eccentricity * 1e3:.3f} mm)")
         I_zz = mass_properties(p.bob).Theta[2, 2]
         results[name] = dict(traj=traj, summary=_summary(traj, run, card, I_zz), I_zz=I_zz,
                              e_mm=p.bob.eccentricity * 1e3, wall_s=traj.wall_seconds, stats=traj.stats)
