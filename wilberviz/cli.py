@@ -433,6 +433,11 @@ def serve(
     log("stopped")
 
 
+from .lab import fit as fit_command  # noqa: E402  (wilberviz/lab.py: a measured pendulum beside the model)
+
+app.command("fit")(fit_command)
+
+
 def main() -> None:
     try:
         app()
