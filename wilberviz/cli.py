@@ -386,6 +386,11 @@ def sweep(
                f"({best['fe_lower_hz']:.4f} / {best['fe_upper_hz']:.4f} Hz)", err=True)
 
 
+from .study import study_command  # noqa: E402  (wilberviz/study.py: grids of FE runs on dask.distributed)
+
+app.command("study")(study_command)
+
+
 @app.command()
 def serve(
     host: str = typer.Option("127.0.0.1", "--host", help="Interface to listen on; 0.0.0.0 opens it to the network (lecture hall)."),
