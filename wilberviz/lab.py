@@ -391,8 +391,8 @@ def pm(value: float | None, sigma: float | None, unit: str, scale: float = 1.0) 
     """'value +- sigma unit', sigma to two significant digits and value to the same place; small or
     large values as '(value +- sigma)e-3 unit'.
 
-    >>> pm(0.0050762, 1.6e-5, "N m/rad"), pm(16.2335, 0.0022, "N/m"), pm(8.37, None, "s")
-    ('(5.076 +- 0.016)e-3 N m/rad', '16.2335 +- 0.0022 N/m', '8.37 s')
+    >>> pm(0.0050762, 1.6e-5, "N m/rad"), pm(16.2335, 0.0022, "N/m"), pm(1.0299688, None, "Hz")
+    ('(5.076 +- 0.016)e-3 N m/rad', '16.2335 +- 0.0022 N/m', '1.0300 Hz')
     """
     if value is None:
         return "-"
@@ -401,7 +401,7 @@ def pm(value: float | None, sigma: float | None, unit: str, scale: float = 1.0) 
     exp = 0 if v == 0 or 1e-2 <= abs(v) < 1e5 else 3 * int(math.floor(math.log10(abs(v)) / 3))
     v, s = v / 10**exp, None if s is None else s / 10**exp
     if s is None:
-        text = f"{v:.5g}"
+        text = f"{v:#.5g}".rstrip(".")
     else:
         digits = max(0, 1 - int(math.floor(math.log10(s))))
         text = f"{v:.{digits}f} +- {s:.{digits}f}"
@@ -423,12 +423,14 @@ def table(res: Result) -> str:
     rows.append((f"  {'':26s}{'measured (identified)':38s}" + ("model (--config)" if L is not None else "")).rstrip())
 
     def row(name, measured, model=None, unit=""):
-        rows.append(f"  {name:26s}{measured:38s}{pm(model, None, unit) if model is not None else ''}".rstrip())
+        if model is not None and not isinstance(model, str):
+            model = pm(model, None, unit)
+        rows.append(f"  {name:26s}{measured:38s}{model or ''}".rstrip())
 
     row("frequency f-", pm(f[0], sf[0], "Hz"), L and L.frequencies[0], "Hz")
     row("frequency f+", pm(f[1], sf[1], "Hz"), L and L.frequencies[1], "Hz")
     row("beat period", pm(fit.beat_period, fit.beat_period_sigma, "s"), L and L.beat_period, "s")
-    row("energy exchanged", pm(100 * ident.lumped.exchange_fraction, None, "%"), L and 100 * L.exchange_fraction, "%")
+    row("energy exchanged", f"{100 * ident.lumped.exchange_fraction:.1f} %", L and f"{100 * L.exchange_fraction:.1f} %")
     if known:
         row("axial stiffness k", pm(ident.k, ident.sigma("k"), "N/m"), L and L.k, "N/m")
         row("torsional stiffness delta", pm(ident.delta, ident.sigma("delta"), "N m/rad"), L and L.delta, "N m/rad")
