@@ -176,7 +176,11 @@ def read_text(path: Path) -> str:
 
 def read_positions(path: Path, columns: tuple[str, str, str] = POSITION_COLUMNS) -> Series:
     """z [m] and theta [rad] against t [s] from the CSV file ``path``, columns named ``columns``."""
-    table = parse_table(read_text(path), str(path))
+    return positions_of(parse_table(read_text(path), str(path)), columns)
+
+
+def positions_of(table: Table, columns: tuple[str, str, str] = POSITION_COLUMNS) -> Series:
+    """z [m] and theta [rad] against t [s] from ``table``, columns named ``columns``."""
     idx = []
     for c in columns:
         j = table.find(c)
@@ -187,32 +191,42 @@ def read_positions(path: Path, columns: tuple[str, str, str] = POSITION_COLUMNS)
     return Series(t, z, theta)
 
 
+def _zip_tables(data, name: str) -> list[Table]:
+    """The CSV tables in the .zip ``data`` (a path or a file-like object)."""
+    try:
+        with zipfile.ZipFile(data) as zf:
+            return [parse_table(zf.read(n).decode("utf-8-sig"), f"{name}:{n}")
+                    for n in sorted(zf.namelist()) if n.lower().endswith(".csv")]
+    except (zipfile.BadZipFile, OSError, UnicodeDecodeError) as exc:
+        raise DataError(f"{name}: cannot be read as a .zip of CSV files ({exc})") from None
+
+
 def _tables(path: Path) -> list[Table]:
     """The CSV tables of a phyphox export: a file, a directory or a .zip of files."""
     if path.is_dir():
         files = sorted(p for p in path.iterdir() if p.suffix.lower() == ".csv")
         return [parse_table(read_text(p), str(p)) for p in files]
     if path.suffix.lower() == ".zip":
-        try:
-            with zipfile.ZipFile(path) as zf:
-                return [parse_table(zf.read(n).decode("utf-8-sig"), f"{path}:{n}")
-                        for n in sorted(zf.namelist()) if n.lower().endswith(".csv")]
-        except (zipfile.BadZipFile, OSError, UnicodeDecodeError) as exc:
-            raise DataError(f"{path}: cannot be read as a .zip of CSV files ({exc})") from None
+        return _zip_tables(path, str(path))
     return [parse_table(read_text(path), str(path))]
 
 
 def read_phyphox(path: Path, columns: tuple[str, str, str] | None = None) -> Series:
     """The vertical acceleration [m/s^2] and the rotation rate about the spring axis [rad/s] against
     time [s] from a phyphox export (module docstring); ``columns`` names (time, acceleration, rate) if
-    not phyphox's own. The phone lies flat on the bob: its z axis is the spring's. Where the two
-    sensors have their own time axes, both are interpolated linearly onto one uniform axis at the
-    slower sensor's step, over the time both cover."""
+    not phyphox's own (:func:`phyphox_of`)."""
     if not path.exists():
         raise DataError(f"{path}: no such file or directory")
-    tables = _tables(path)
+    return phyphox_of(_tables(path), str(path), columns)
+
+
+def phyphox_of(tables: list[Table], name: str, columns: tuple[str, str, str] | None = None) -> Series:
+    """The vertical acceleration and the rotation rate from the ``tables`` of a phyphox export. The
+    phone lies flat on the bob: its z axis is the spring's. Where the two sensors have their own time
+    axes, both are interpolated linearly onto one uniform axis at the slower sensor's step, over the
+    time both cover."""
     if not tables:
-        raise DataError(f"{path}: no CSV files in it")
+        raise DataError(f"{name}: no CSV files in it")
     time_key, acc_key, rate_key = columns or (PHYPHOX_TIME, PHYPHOX_ACCELERATION, PHYPHOX_GYROSCOPE)
     found = {}
     for role, key in (("acceleration", acc_key), ("rate", rate_key)):
@@ -227,14 +241,14 @@ def read_phyphox(path: Path, columns: tuple[str, str, str] | None = None) -> Ser
         else:
             hint = ("a phyphox export has 'Acceleration z (m/s^2)' (Accelerometer.csv) and 'Gyroscope z (rad/s)' "
                     "(Gyroscope.csv); name other columns with --columns T,A,W")
-            everything = Table(str(path), sum((t.columns for t in tables), []), [], np.empty(0, dtype=int))
+            everything = Table(name, sum((t.columns for t in tables), []), [], np.empty(0, dtype=int))
             raise _missing(tables[0] if len(tables) == 1 else everything, key, hint)
     (ta, a), (tw, w) = found["acceleration"], found["rate"]
     if len(ta) == len(tw) and np.array_equal(ta, tw):
         return Series(ta, a, w, rates=True)
     lo, hi = max(ta[0], tw[0]), min(ta[-1], tw[-1])
     if not hi > lo:
-        raise DataError(f"{path}: the accelerometer ({ta[0]:g} to {ta[-1]:g} s) and the gyroscope "
+        raise DataError(f"{name}: the accelerometer ({ta[0]:g} to {ta[-1]:g} s) and the gyroscope "
                         f"({tw[0]:g} to {tw[-1]:g} s) do not overlap in time")
     h = max(float(np.median(np.diff(ta))), float(np.median(np.diff(tw))))
     grid = lo + h * np.arange(int(math.floor((hi - lo) / h + 1e-9)) + 1)
@@ -253,6 +267,65 @@ def read_series(path: Path, columns: str | None, phyphox: bool) -> Series:
     if path.is_dir():
         raise DataError(f"{path} is a directory: a phyphox export? then add --phyphox")
     return read_positions(path, names or POSITION_COLUMNS)
+
+
+def series_from_upload(name: str, content: bytes) -> Series:
+    """The series in an uploaded file (the app's upload control): a .zip of phyphox's export, or one
+    CSV holding phyphox's acceleration and gyroscope columns, or else t, z, theta columns."""
+    if name.lower().endswith(".zip"):
+        return phyphox_of(_zip_tables(io.BytesIO(content), name), name)
+    try:
+        text = content.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise DataError(f"{name}: not a text (CSV) file") from None
+    table = parse_table(text, name)
+    if table.find(PHYPHOX_ACCELERATION) is not None or table.find(PHYPHOX_GYROSCOPE) is not None:
+        return phyphox_of([table], name)
+    return positions_of(table)
+
+
+@dataclass
+class Overlay:
+    """A measurement on the time axis of a run started at rest from its release
+    (:func:`~wilberviz.solver.studies.identification.release_state`): ``t`` [s] is 0 at the release;
+    z, theta [m, rad] about the equilibrium and their rates (drift removed,
+    :func:`~wilberviz.solver.studies.identification.measured_motion`). The app draws it over its live
+    plots (``wilberviz serve``)."""
+
+    name: str
+    t: np.ndarray
+    z: np.ndarray
+    zdot: np.ndarray
+    theta: np.ndarray
+    thetadot: np.ndarray
+    release_time: float        # [s] in the file
+    displacement: float        # [m] pulled down at the release
+    twist: float               # [rad] turned at the release
+    kinetic_share: float       # of the energy at the release (0: at rest)
+    fit: ModalFit
+
+    def at(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(z, z', theta, theta') at the run times ``t``, 0 outside the measurement."""
+        return tuple(np.interp(t, self.t, x, left=0.0, right=0.0) for x in (self.z, self.zdot, self.theta,
+                                                                           self.thetadot))
+
+    def summary(self) -> str:
+        f, sf = self.fit.frequencies, self.fit.frequency_sigmas
+        return (f"**{self.name}**: {pm(f[0], sf[0], 'Hz')} and {pm(f[1], sf[1], 'Hz')}, beat "
+                f"{pm(self.fit.beat_period, self.fit.beat_period_sigma, 's')}; released at t = "
+                f"{self.release_time:.2f} s of the file, {self.displacement * 1e3:.1f} mm down, twist "
+                f"{math.degrees(self.twist):.1f} deg. Drawn dashed over the live plots for "
+                f"{self.t[-1]:.1f} s of the run.")
+
+
+def overlay_from_upload(name: str, content: bytes) -> Overlay:
+    """:class:`Overlay` of an uploaded file; :class:`DataError` or
+    :class:`~wilberviz.solver.studies.identification.IdentificationError` (one line) if it cannot be used."""
+    fit = fit_modes(series_from_upload(name, content))
+    t_s, z_s, th_s, kinetic = release_state(fit)
+    mm = measured_motion(fit)
+    return Overlay(name, mm["t"] - t_s, mm["z"], mm["zdot"], mm["theta"], mm["thetadot"], t_s, -z_s, th_s,
+                   kinetic, fit)
 
 
 # -- the user's pendulum ---------------------------------------------------------------------------
