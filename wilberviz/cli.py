@@ -8,7 +8,6 @@ import os
 import signal
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -43,7 +42,7 @@ def option_error(exc: Exception, option: str, scale: float = 1.0, unit: str | No
     return f"{option}: {msg}"
 
 
-def build_parameters(config: Optional[Path], eccentricity_mm: Optional[float], elements: Optional[int]) -> Parameters:
+def build_parameters(config: Path | None, eccentricity_mm: float | None, elements: int | None) -> Parameters:
     """The config file's (or the paper's) parameters with the command-line overrides, validated."""
     try:
         params = load_parameters(config)
@@ -69,9 +68,9 @@ ElemOpt = typer.Option(None, "--elements", help="Number of B-spline elements (de
 
 @app.command()
 def info(
-    eccentricity: Optional[float] = EccOpt,
-    elements: Optional[int] = ElemOpt,
-    config: Optional[Path] = ConfigOpt,
+    eccentricity: float | None = EccOpt,
+    elements: int | None = ElemOpt,
+    config: Path | None = ConfigOpt,
     as_json: bool = typer.Option(False, "--json", help="Print the model card as JSON (SI units)."),
 ) -> None:
     """Print the model card: sizes, bob, static equilibrium, tangent stiffnesses, tuning."""
@@ -102,7 +101,8 @@ def info(
         f"  equilibrium   stretch {card.static_stretch_m * 1e3:.2f} mm, twist {card.static_twist_rad:.4f} rad "
         f"({card.load_steps} load steps, {card.newton_iterations} Newton iterations; residuals "
         f"{card.equilibrium_residual_N:.1e} N, |g| {card.constraint_residual:.1e})",
-        f"  stiffness     k = {card.axial_stiffness_N_per_m:.4f} N/m, delta = {card.torsional_stiffness_Nm_per_rad:.4e} N m/rad, "
+        f"  stiffness     k = {card.axial_stiffness_N_per_m:.4f} N/m, "
+        f"delta = {card.torsional_stiffness_Nm_per_rad:.4e} N m/rad, "
         f"coupling = {card.coupling_N:.4e} N",
         f"  frequencies   vertical {card.vertical_frequency_hz:.4f} Hz, torsional {card.torsional_frequency_hz:.4f} Hz",
         f"  tuning        I_zz = delta m / k = {card.tuning_inertia_kgm2:.4e} kg m^2 -> "
@@ -115,7 +115,8 @@ def info(
 StartOpt = typer.Option("unloaded", "--start", help="unloaded (the paper's release) or equilibrium.")
 TEndOpt = typer.Option(20.0, "--t-end", help="End time [s].")
 DtOpt = typer.Option(5e-4, "--dt", help="Time step [s].")
-RhoOpt = typer.Option(0.5, "--rho-inf", help="Spectral radius at infinity of the generalized-alpha scheme (1: no damping).")
+RhoOpt = typer.Option(0.5, "--rho-inf",
+                      help="Spectral radius at infinity of the generalized-alpha scheme (1: no damping).")
 DispOpt = typer.Option(0.0, "--displacement", help="Pull-down from equilibrium [mm] (--start equilibrium).")
 TwistOpt = typer.Option(0.0, "--twist", help="Turn from equilibrium [deg] (--start equilibrium).")
 
@@ -191,17 +192,18 @@ def end_of_run(traj, error, holder: str) -> None:
 
 @app.command()
 def simulate(
-    out: Path = typer.Option(..., "--out", help="Output stem: writes OUT.csv (per step) and OUT.npz (+ spring frames)."),
+    out: Path = typer.Option(..., "--out",
+                             help="Output stem: writes OUT.csv (per step) and OUT.npz (+ spring frames)."),
     t_end: float = TEndOpt,
     dt: float = DtOpt,
     rho_inf: float = RhoOpt,
-    elements: Optional[int] = ElemOpt,
-    eccentricity: Optional[float] = EccOpt,
+    elements: int | None = ElemOpt,
+    eccentricity: float | None = EccOpt,
     start: str = StartOpt,
     displacement: float = DispOpt,
     twist: float = TwistOpt,
     fps: float = typer.Option(60.0, "--fps", help="Stored spring frames per simulated second."),
-    config: Optional[Path] = ConfigOpt,
+    config: Path | None = ConfigOpt,
 ) -> None:
     """Integrate the pendulum in time (generalized-alpha, index 3); default: the paper's 20 s run."""
     st = run_settings(t_end, dt, rho_inf, start, displacement, twist, fps)
@@ -215,7 +217,7 @@ def paper(
     out: Path = typer.Option(..., "--out", help="Directory for fig3.png, fig3.csv and summary.json."),
     t_end: float = typer.Option(20.0, "--t-end", help="End time [s] (the paper's: 20)."),
     dt: float = typer.Option(5e-4, "--dt", help="Time step [s] (the paper's: 5e-4)."),
-    config: Optional[Path] = ConfigOpt,
+    config: Path | None = ConfigOpt,
 ) -> None:
     """Reproduce the paper's Fig. 3 with its inertia and with the model's own tuning."""
     st = run_settings(t_end, dt, 0.5, "unloaded", 0.0, 0.0, 60.0)
@@ -236,7 +238,7 @@ def paper(
         fail(str(exc))
     except KeyboardInterrupt:
         typer.echo("interrupted: the figure needs whole runs, nothing was written", err=True)
-        raise typer.Exit(130)
+        raise typer.Exit(130) from None
     typer.echo(json.dumps(summary, indent=2))
 
 
@@ -246,13 +248,13 @@ def record(
     t_end: float = TEndOpt,
     dt: float = DtOpt,
     rho_inf: float = RhoOpt,
-    elements: Optional[int] = ElemOpt,
-    eccentricity: Optional[float] = EccOpt,
+    elements: int | None = ElemOpt,
+    eccentricity: float | None = EccOpt,
     start: str = StartOpt,
     displacement: float = DispOpt,
     twist: float = TwistOpt,
     fps: float = typer.Option(60.0, "--fps", help="Logged frames per simulated second."),
-    config: Optional[Path] = ConfigOpt,
+    config: Path | None = ConfigOpt,
 ) -> None:
     """Simulate and log the run to a Rerun .rrd file (no viewer); Ctrl-C keeps what was recorded."""
     from .record import check_output
@@ -292,19 +294,19 @@ def replay(
 
 @app.command()
 def modes(
-    eccentricity: Optional[float] = EccOpt,
+    eccentricity: float | None = EccOpt,
     count: int = typer.Option(8, "--count", help="How many of the lowest modes (1 to 50)."),
-    elements: Optional[int] = ElemOpt,
-    config: Optional[Path] = ConfigOpt,
+    elements: int | None = ElemOpt,
+    config: Path | None = ConfigOpt,
     as_json: bool = typer.Option(False, "--json", help="A JSON list of {frequency_hz, kind, bounce_share, ...}."),
 ) -> None:
     """Normal modes of the pendulum linearized at its static equilibrium."""
     if not 1 <= count <= 50:
         fail(f"--count {count} is out of range: must lie in [1, 50]")
     params = build_parameters(config, eccentricity, elements)
-    from wilberviz.solver.studies.modes import normal_modes
     from wilberviz.solver.pendulum.model import Pendulum
     from wilberviz.solver.solvers.statics import ConvergenceError
+    from wilberviz.solver.studies.modes import normal_modes
 
     model = Pendulum(params)
     try:
@@ -324,8 +326,8 @@ def modes(
 
 @app.command()
 def tune(
-    elements: Optional[int] = ElemOpt,
-    config: Optional[Path] = ConfigOpt,
+    elements: int | None = ElemOpt,
+    config: Path | None = ConfigOpt,
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Find the nut eccentricity for complete energy exchange (linear estimate, refined by FE runs)."""
@@ -338,7 +340,7 @@ def tune(
         res = tune_nuts(params, progress=lambda msg: typer.echo(msg, err=True))
     except (ConvergenceError, StepError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1)
+        raise typer.Exit(1) from None
     if as_json:
         typer.echo(json.dumps(res.to_json(), indent=2))
         return
@@ -347,7 +349,8 @@ def tune(
         f"tuned nut eccentricity  e = {res.eccentricity * 1e3:.3f} mm (linear estimate {res.estimate * 1e3:.3f} mm)",
         f"bob inertia             I_zz = {res.inertia_zz:.5e} kg m^2 (paper: {res.paper_inertia_zz:.4e})",
         f"beat period             {beat}",
-        f"energy exchanged        {100 * res.exchange_fraction:.2f} % (paper's inertia: {100 * res.paper_exchange_fraction:.2f} %)",
+        f"energy exchanged        {100 * res.exchange_fraction:.2f} % "
+        f"(paper's inertia: {100 * res.paper_exchange_fraction:.2f} %)",
     ]))
 
 
@@ -355,8 +358,8 @@ def tune(
 def sweep(
     eccentricity: str = typer.Option(..., "--eccentricity", help="START:STOP:STEP in mm, e.g. 3:30:0.5."),
     out: Path = typer.Option(..., "--out", help="Directory for sweep.csv and sweep.png."),
-    elements: Optional[int] = ElemOpt,
-    config: Optional[Path] = ConfigOpt,
+    elements: int | None = ElemOpt,
+    config: Path | None = ConfigOpt,
 ) -> None:
     """Bounce/twist normal frequencies against e: FE linearization and lumped model (the avoided crossing)."""
     params = build_parameters(config, None, elements)
@@ -371,11 +374,12 @@ def sweep(
         fail(f"--out {out}: exists and is not a directory")
     if not out.parent.is_dir():
         fail(f"--out {out}: directory {str(out.parent)!r} does not exist")
-    from wilberviz.solver.studies.modes import sweep as run_sweep
     from wilberviz.solver.solvers.statics import ConvergenceError
+    from wilberviz.solver.studies.modes import sweep as run_sweep
 
     try:
-        rows = run_sweep(params, values, progress=lambda i, n: typer.echo(f"\r  {i}/{n} eccentricities", err=True, nl=i == n))
+        rows = run_sweep(params, values,
+                         progress=lambda i, n: typer.echo(f"\r  {i}/{n} eccentricities", err=True, nl=i == n))
     except ConvergenceError as exc:
         fail(f"static equilibrium failed: {exc}")
     marks = {"paper": 7.75}
@@ -393,12 +397,13 @@ app.command("study")(study_command)
 
 @app.command()
 def serve(
-    host: str = typer.Option("127.0.0.1", "--host", help="Interface to listen on; 0.0.0.0 opens it to the network (lecture hall)."),
+    host: str = typer.Option("127.0.0.1", "--host",
+                             help="Interface to listen on; 0.0.0.0 opens it to the network (lecture hall)."),
     port: int = typer.Option(8080, "--port", help="TCP port (0 picks a free one)."),
-    config: Optional[Path] = ConfigOpt,
-    elements: Optional[int] = ElemOpt,
-    eccentricity: Optional[float] = EccOpt,
-    dt: Optional[float] = typer.Option(None, "--dt", help="Live time step [s] (default 2.5e-3; see benchmarks/live.py)."),
+    config: Path | None = ConfigOpt,
+    elements: int | None = ElemOpt,
+    eccentricity: float | None = EccOpt,
+    dt: float | None = typer.Option(None, "--dt", help="Live time step [s] (default 2.5e-3; see benchmarks/live.py)."),
     record_dir: Path = typer.Option(Path("."), "--record-dir", help="Where the Record toggle writes its .rrd files."),
 ) -> None:
     """Serve the interactive 3D pendulum in the browser until Ctrl-C."""

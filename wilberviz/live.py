@@ -24,13 +24,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from wilberviz.solver.solvers.generalized_alpha import StepError
 from wilberviz.solver.pendulum.bob import mass_properties
+from wilberviz.solver.pendulum.model import ALPHA, Pendulum, StaticState, Tuning, Z, statics_key, tuning
 from wilberviz.solver.pendulum.params import ParameterError, Parameters
-from wilberviz.solver.pendulum.model import ALPHA, Z, Pendulum, StaticState, Tuning, statics_key, tuning
+from wilberviz.solver.solvers.generalized_alpha import StepError
+from wilberviz.solver.solvers.statics import ConvergenceError
 from wilberviz.solver.studies.lumped import LumpedModel, identify
 from wilberviz.solver.studies.simulation import Frame, Run, RunSettings, SimulationError, pulled_down
-from wilberviz.solver.solvers.statics import ConvergenceError
 
 LIVE_DT = 2.5e-3           # [s] see benchmarks/live.py: the bob's path stays within 1 mm of dt 5e-4
 DISPLACEMENT_RANGE = (-0.06, 0.12)     # [m] pulled down (+) or pushed up (-) from the equilibrium
@@ -102,7 +102,7 @@ class Statics:
                 self._lumped[key] = (identify(model, tune), model.mass_properties.Theta[2, 2])
             return self._tuning[key]
 
-    def start_q(self, model: Pendulum, live: "LiveSettings") -> np.ndarray | None:
+    def start_q(self, model: Pendulum, live: LiveSettings) -> np.ndarray | None:
         """The pulled-down, turned start configuration of ``live`` (None for the paper's release),
         computed once per statics, displacement and twist: the nut slider needs no static solve."""
         if live.start != "equilibrium":

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from wilberviz.solver.studies.analysis import beat_summary
 from wilberviz.solver.pendulum.bob import mass_properties
-from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.pendulum.model_card import model_card
+from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.solver.studies.analysis import beat_summary
 from wilberviz.solver.studies.simulation import RunSettings
 
 from .progress import run_with_progress

@@ -49,7 +49,8 @@ def blueprint() -> rrb.Blueprint:
 
 
 class RrdLogger:
-    """Writes frames of a run to ``path``; usable as ``on_frame`` of :func:`wilberviz.solver.studies.simulation.collect`."""
+    """Writes frames of a run to ``path``; usable as ``on_frame`` of
+    :func:`wilberviz.solver.studies.simulation.collect`."""
 
     def __init__(self, path: Path, model, settings: RunSettings, z_equilibrium: float, alpha_equilibrium: float = 0.0):
         self.path = Path(path)
@@ -70,7 +71,8 @@ class RrdLogger:
                                              vertex_normals=mesh.vertex_normals.astype(np.float32),
                                              vertex_colors=mesh.visual.vertex_colors[:, :3]), static=True)
         top = model.Q0[-1, 0:3]
-        rec.log("/world/clamp", rr.Boxes3D(centers=[[top[0], top[1], top[2] + 0.006]], half_sizes=[[0.012, 0.012, 0.006]],
+        rec.log("/world/clamp", rr.Boxes3D(centers=[[top[0], top[1], top[2] + 0.006]],
+                                           half_sizes=[[0.012, 0.012, 0.006]],
                                            colors=[(90, 90, 100)], fill_mode="solid"), static=True)
         colors = {"displacement": (31, 119, 180), "twist": (214, 39, 40)}
         for name in MOTION:
@@ -88,7 +90,8 @@ class RrdLogger:
         r, _ = self.sampler(frame.spring)
         rec.log("/world/spring", rr.LineStrips3D([r.astype(np.float32)], radii=[self.radius], colors=[(70, 110, 200)]))
         x, y, z, a, b, g = frame.bob
-        rec.log("/world/bob", rr.Transform3D(translation=[x, y, z], quaternion=rr.Quaternion(xyzw=quaternion_xyzw(a, b, g))))
+        pose = rr.Transform3D(translation=[x, y, z], quaternion=rr.Quaternion(xyzw=quaternion_xyzw(a, b, g)))
+        rec.log("/world/bob", pose)
         rec.log("/plots/motion/displacement", rr.Scalars(z - self.z_eq))
         rec.log("/plots/motion/twist", rr.Scalars(a - self.alpha_eq))
         for name in ENERGY_KEYS:
@@ -138,7 +141,8 @@ def replay(path: Path, web: bool, port: int = 9090, grpc_port: int = 9877) -> in
         print("error: the rerun executable is missing (it comes with rerun-sdk)", file=sys.stderr)
         return 2
     if web:
-        cmd = [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(grpc_port), str(path)]
+        cmd = [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(grpc_port),
+               str(path)]
         print(f"Rerun web viewer: http://127.0.0.1:{port}  (Ctrl-C stops it)", flush=True)
     else:
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and sys.platform.startswith("linux"):

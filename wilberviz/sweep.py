@@ -33,7 +33,8 @@ def parse_range(text: str, lo_mm: float, hi_mm: float) -> np.ndarray:
     if not s > 0:
         raise ValueError(f"--eccentricity {text!r}: the step {s:g} mm must be > 0")
     if not b > a:
-        raise ValueError(f"--eccentricity {text!r}: the range is empty or reversed (STOP {b:g} must exceed START {a:g})")
+        raise ValueError(f"--eccentricity {text!r}: the range is empty or reversed "
+                         f"(STOP {b:g} must exceed START {a:g})")
     for v in (a, b):
         if not (lo_mm - 1e-9 <= v <= hi_mm + 1e-9):
             raise ValueError(f"--eccentricity {text!r}: {v:g} mm is off the screw: values must lie in "

@@ -15,10 +15,10 @@ A TOML file overrides any subset, section by section::
 >>> p = Parameters()
 >>> round(p.spring.wire_length, 3)
 2.011
->>> p.with_values(bob={"eccentricity": -0.001})
+>>> p.with_values(bob={"eccentricity": -0.001})  # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
-wilberviz.solver.pendulum.params.ParameterError: bob.eccentricity = -0.001 is out of range: must lie in [0.0029625, 0.0300375] m (the nut must stay on its screw)
+wilberviz.solver.pendulum.params.ParameterError: bob.eccentricity = -0.001 is out of range: ...
 """
 
 from __future__ import annotations
@@ -168,9 +168,11 @@ class Discretization:
 
     def validate(self, coils: float) -> None:
         if not isinstance(self.degree, int) or isinstance(self.degree, bool) or not 2 <= self.degree <= 5:
-            raise ParameterError(f"discretization.degree = {self.degree!r} is out of range: must be an integer in [2, 5]")
+            raise ParameterError(f"discretization.degree = {self.degree!r} is out of range: "
+                                 "must be an integer in [2, 5]")
         if not (isinstance(self.stabilization, (int, float)) and 0.0 <= self.stabilization <= 0.1):
-            raise ParameterError(f"discretization.stabilization = {self.stabilization!r} is out of range: must lie in [0, 0.1]")
+            raise ParameterError(f"discretization.stabilization = {self.stabilization!r} is out of range: "
+                                 "must lie in [0, 0.1]")
         lo = max(1, math.ceil(self.min_elements_per_coil * coils))
         if not isinstance(self.elements, int) or isinstance(self.elements, bool) or not lo <= self.elements <= 4096:
             raise ParameterError(
@@ -241,7 +243,7 @@ class Parameters:
         self.bob.validate()
         self.environment.validate()
 
-    def with_values(self, **sections: dict[str, Any]) -> "Parameters":
+    def with_values(self, **sections: dict[str, Any]) -> Parameters:
         """A copy with some fields replaced, validated: ``p.with_values(bob={"eccentricity": 0.01})``."""
         kw = {}
         for sec_name, values in sections.items():

@@ -1,8 +1,9 @@
 """Step-size control on a grid of halvings of the nominal step.
 
 A control advances a state by one nominal step ``dt`` through the integrator's two functions, which
-it is given (docs/model.md#step-size-control): ``attempt(s, h)`` (one step of size h, raising :class:`StepFailed` when Newton fails)
-and ``local_error(s0, s1, h)`` (an estimate in metres). It knows nothing else of the integrator.
+it is given (docs/model.md#step-size-control): ``attempt(s, h)`` (one step of size h, raising
+:class:`StepFailed` when Newton fails) and ``local_error(s0, s1, h)`` (an estimate in metres). It
+knows nothing else of the integrator.
 """
 
 from __future__ import annotations

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Callable, Iterator
 
 import numpy as np
 
-from ..solvers.generalized_alpha import GeneralizedAlpha, Scales, State, StepError, halving_control
-from ..pendulum.model import Z, Pendulum
+from ..pendulum.model import Pendulum, Z
 from ..pendulum.params import Bounds
+from ..solvers.generalized_alpha import GeneralizedAlpha, Scales, State, StepError, halving_control
 from ..solvers.statics import ConvergenceError
 
 START_MODES = ("unloaded", "equilibrium")
@@ -39,14 +39,13 @@ class SimulationError(RuntimeError):
 class RunSettings:
     """A run: the paper's by default (released at rest from the unloaded helix, dt 5e-4, 20 s).
 
-    ``error_tolerance``: a step whose local error estimate
-    (:meth:`solver.integrator.GeneralizedAlpha.local_error`) exceeds it is split into substeps. The
-    3e-5 m default is twice the largest estimate of a smooth run at the app's step 2.5e-3 s (and some
-    fifty times that at 5e-4 s, where the paper's run never reaches it): it catches the start of the
-    blow-ups that the live step met at e = 3, 22 and 30 mm after the paper's release (estimate
-    1e-5 m, then 5e-5 m a step before Newton failed), and the same vibration acts at 5e-4 s there. It acts only with numerical damping (rho_inf < 1): the undamped scheme
-    keeps the spring's highest modes, whose acceleration jitter the estimate would take for error.
-    None: no error control.
+    ``error_tolerance`` [m]: a step whose local error estimate
+    (:meth:`wilberviz.solver.solvers.generalized_alpha.GeneralizedAlpha.local_error`) exceeds it is split
+    into substeps (docs/model.md#step-size-control). The default, 3e-5 m, lies above every estimate of a
+    smooth run at the app's step and catches the spring vibrations after the paper's release that the
+    large step cannot follow (how it was chosen: docs/performance.md, "Every setting of the app"). It
+    acts only with numerical damping (rho_inf < 1): the undamped scheme keeps the spring's highest
+    modes, whose acceleration jitter the estimate would take for error. None: no error control.
     """
 
     t_end: float = 20.0
@@ -70,10 +69,12 @@ class RunSettings:
         check(Bounds("dt", self.dt, 0.0, self.t_end, unit="s", why="at most t_end"))
         check(Bounds("rho_inf", self.rho_inf, 0.0, 1.0, lo_open=False))
         if self.start not in START_MODES:
-            raise SimulationError(f"start = {self.start!r} is not a start mode: must be one of {', '.join(START_MODES)}",
+            modes = ", ".join(START_MODES)
+            raise SimulationError(f"start = {self.start!r} is not a start mode: must be one of {modes}",
                                   "start")
         check(Bounds("displacement", self.displacement, -0.2, 0.2, lo_open=False, unit="m"))
-        check(Bounds("twist", self.twist, -4 * math.pi, 4 * math.pi, lo_open=False, unit="rad", why="two turns either way"))
+        check(Bounds("twist", self.twist, -4 * math.pi, 4 * math.pi, lo_open=False, unit="rad",
+                     why="two turns either way"))
         if self.error_tolerance is not None:
             check(Bounds("error_tolerance", self.error_tolerance, 0.0, None, unit="m"))
         check(Bounds("fps", self.fps, 0.0, 1.0 / self.dt, why="at most one frame per time step, 1/dt"))

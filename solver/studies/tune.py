@@ -8,20 +8,20 @@ twisting in short runs released from the equilibrium pulled down a little.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.signal import find_peaks
 
 from ..pendulum.bob import eccentricity_for_inertia, mass_properties
+from ..pendulum.model import ALPHA, Pendulum, Z, tuning
+from ..pendulum.params import Parameters
+from ..solvers.statics import StaticState
 from .analysis import twist_share, uncoupled_energies_of_motion
 from .lumped import LumpedModel, identify
-from ..pendulum.params import Parameters
-from ..pendulum.model import ALPHA, Z, Pendulum, tuning
 from .simulation import Run, RunSettings, collect
-from ..solvers.statics import StaticState
 
 PAPER_INERTIA_ZZ = 1.247e-4       # [kg m^2] the paper's bob (e = 7.75 mm)
 
@@ -107,7 +107,8 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, xatol: f
     lo_e, hi_e = p.bob.eccentricity_range
     lo, hi = max(lo_e, e0 - window), min(hi_e, e0 + window)
     t_short = 0.65 * lumped.beat_period          # half a beat at tune, with margin
-    say(f"linear estimate e = {e0 * 1e3:.3f} mm; searching [{lo * 1e3:.2f}, {hi * 1e3:.2f}] mm with {t_short:.1f} s FE runs")
+    say(f"linear estimate e = {e0 * 1e3:.3f} mm; searching [{lo * 1e3:.2f}, {hi * 1e3:.2f}] mm "
+        f"with {t_short:.1f} s FE runs")
     runs: list[ExchangeRun] = []
 
     def objective(e):
@@ -146,7 +147,8 @@ def mode_start(lumped: LumpedModel, which: int, amplitude: float = 0.02,
     return float(-z), float(th)
 
 
-def modal_energies(lumped: LumpedModel, z: np.ndarray, theta: np.ndarray, zdot: np.ndarray, thetadot: np.ndarray) -> np.ndarray:
+def modal_energies(lumped: LumpedModel, z: np.ndarray, theta: np.ndarray, zdot: np.ndarray,
+                   thetadot: np.ndarray) -> np.ndarray:
     """(2, n) energies in the lumped model's two normal modes of a motion (z, theta) about the equilibrium."""
     Phi = lumped.mode_shapes
     w = np.array(lumped.omegas)
