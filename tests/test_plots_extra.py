@@ -27,12 +27,11 @@ def test_paper_and_sweep_say_how_to_install_matplotlib(tmp_path, command):
 
 
 @pytest.mark.slow
-def test_every_other_module_imports_without_matplotlib():
+def test_every_module_imports_without_matplotlib():
     code = ("import importlib, pkgutil, sys; sys.modules['matplotlib'] = None; import wilberviz, wilberviz.solver\n"
             "for pkg in (wilberviz, wilberviz.solver):\n"
             "    for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + '.'):\n"
-            "        if m.name not in ('wilberviz.paper', 'wilberviz.sweep'):\n"
-            "            importlib.import_module(m.name)\n"
+            "        importlib.import_module(m.name)\n"
             "print(len(sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr

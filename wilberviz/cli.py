@@ -13,7 +13,7 @@ import typer
 
 from wilberviz.solver.pendulum.params import ParameterError, Parameters, load_parameters
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, rich_markup_mode=None,
                   help="Nonlinear director-beam simulation of the Wilberforce pendulum.")
 
 
@@ -26,6 +26,16 @@ def fail(message: str) -> None:
     """One line on stderr, exit code 2."""
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(2)
+
+
+def need_plots(what: str) -> None:
+    """Fail in one line, before any work, if matplotlib (the ``plots`` extra) that ``what`` needs is missing."""
+    from .plots import PlotsMissing, pyplot
+
+    try:
+        pyplot(what)
+    except PlotsMissing as exc:
+        fail(str(exc))
 
 
 def option_error(exc: Exception, option: str, scale: float = 1.0, unit: str | None = None) -> str:
@@ -228,8 +238,10 @@ def paper(
     if not os.access(out, os.W_OK):
         fail(f"--out {out}: directory is not writable")
     params = build_parameters(config, None, None)
-    from .paper import reproduce_fig3
+    from .paper import PLOTS, reproduce_fig3
     from .progress import ctrl_c_between_steps
+
+    need_plots(PLOTS)
 
     try:
         with ctrl_c_between_steps():         # also between the runs: each run checks the same flag
@@ -363,7 +375,9 @@ def sweep(
 ) -> None:
     """Bounce/twist normal frequencies against e: FE linearization and lumped model (the avoided crossing)."""
     params = build_parameters(config, None, elements)
-    from .sweep import parse_range, write
+    from .sweep import PLOTS, parse_range, write
+
+    need_plots(PLOTS)
 
     lo, hi = params.bob.eccentricity_range
     try:

@@ -14,14 +14,10 @@ from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.studies.analysis import beat_summary
 from wilberviz.solver.studies.simulation import RunSettings
 
+from .plots import pyplot
 from .progress import run_with_progress
 
-try:  # the figure's only use of matplotlib (the core runs without it): checked before the runs
-    import matplotlib
-except ModuleNotFoundError as exc:
-    if exc.name != "matplotlib":
-        raise
-    sys.exit('error: wilberviz paper draws its figure with matplotlib: pip install "wilberviz[plots]"')
+PLOTS = "wilberviz paper draws its figure"     # what needs matplotlib (wilberviz.plots)
 
 
 def _run(params: Parameters, st: RunSettings, label: str):
@@ -99,8 +95,7 @@ def _write_csv(results: dict, path: Path) -> None:
 
 
 def _plot(results: dict, path: Path) -> None:
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot(PLOTS)
 
     plt.rcParams.update({"font.size": 15})
     fig, axes = plt.subplots(len(results), 1, figsize=(13, 4.6 * len(results)), squeeze=False)

@@ -4,17 +4,13 @@ crossing), from the FE linearization and the lumped model, as CSV and PNG."""
 from __future__ import annotations
 
 import csv
-import sys
 from pathlib import Path
 
 import numpy as np
 
-try:  # the plot's only use of matplotlib (the core runs without it): checked before the sweep
-    import matplotlib
-except ModuleNotFoundError as exc:
-    if exc.name != "matplotlib":
-        raise
-    sys.exit('error: wilberviz sweep plots with matplotlib: pip install "wilberviz[plots]"')
+from .plots import pyplot
+
+PLOTS = "wilberviz sweep plots"     # what needs matplotlib (wilberviz.plots)
 
 
 def parse_range(text: str, lo_mm: float, hi_mm: float) -> np.ndarray:
@@ -52,8 +48,7 @@ def write(rows: list[dict], out: Path, e_marks: dict | None = None) -> tuple[Pat
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot(PLOTS)
 
     e = np.array([r["eccentricity_mm"] for r in rows])
     col = lambda k: np.array([r[k] for r in rows])  # noqa: E731
