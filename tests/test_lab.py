@@ -3,8 +3,10 @@ wilberviz/lab.py). The data are made by the lumped model with chosen parameters 
 known e, sampled at 100 Hz with a sensor's noise and drift, as positions and as a phone's acceleration and
 rotation rate); the bad-data cases are one-line errors with exit code 2."""
 
+import io
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -276,3 +278,94 @@ def test_fe_phone_data_give_the_inertia_from_the_mode_shapes(fe_data):
     for name, value in (("k", L.k), ("delta", L.delta), ("inertia", L.I)):
         assert rel(getattr(found, name), value) < 2e-2, name
     assert rel(found.coupling, L.coupling) < 0.1
+
+
+# -- the app: a measured CSV over the live plots -------------------------------------------------
+
+def _csv_bytes(header, *cols) -> bytes:
+    buf = io.BytesIO()
+    np.savetxt(buf, np.column_stack(cols), delimiter=",", header=header, comments="", fmt="%.9g")
+    return buf.getvalue()
+
+
+@pytest.mark.slow
+def test_app_draws_a_measurement_over_the_live_plots_from_its_release():
+    from wilberviz.serve import App
+
+    said = []
+    app = App(Parameters().with_values(discretization={"elements": 100}), port=0, log=said.append)
+    try:
+        deadline = time.monotonic() + 60
+        while not app.shown and time.monotonic() < deadline:
+            time.sleep(0.1)
+        motion, energy = len(app.plot_motion.series), len(app.plot_energy.series)
+        t, z, th = lumped_series()
+        gen = app.load_measurement("lumped.csv", _csv_bytes("t,z,theta", t, z, th))
+        live = app.session.live
+        # the run restarted at rest from the measured release: 20 mm down, untwisted (to the fit's noise)
+        assert gen == app.session.generation and live.start == "equilibrium"
+        assert abs(live.displacement - 0.02) < 5e-4 and abs(live.twist) < 0.02
+        assert app.gui_disp.value == round(live.displacement * 1e3, 1)
+        deadline = time.monotonic() + 30
+        while len(app.plot_motion.series) == motion and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert len(app.plot_motion.series) == len(app.plot_motion.data) == motion + 2
+        assert len(app.plot_energy.series) == len(app.plot_energy.data) == energy + 2
+        run_t, run_z, measured_z = app.plot_motion.data[0], app.plot_motion.data[1], app.plot_motion.data[3]
+        assert run_t[0] == 0.0 and abs(measured_z[0] - (z[0] - 0.4) * 1e3) < 2.0     # 2 mm: the noise and fit
+        assert abs(run_z[0] - measured_z[0]) < 2.0, "the run does not start where the measurement does"
+        assert "lumped.csv" in app.gui_measure_info.content and not app.gui_measure_clear.disabled
+        # bad data: a notification, the measurement and the run stay
+        n = len(app.shown)
+        assert app.load_measurement("bad.csv", _csv_bytes("t,z,angle", t, z, th)) is None
+        assert any(m.startswith("Measurement not loaded: bad.csv: no column 'theta'") for m in said), said[-3:]
+        assert app.session.generation == gen and app.readouts.measurement is not None
+        deadline = time.monotonic() + 10
+        while len(app.shown) == n and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert len(app.shown) > n, "the app stopped playing after bad data"
+        app.clear_measurement()
+        deadline = time.monotonic() + 10
+        while len(app.plot_motion.series) != motion and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert len(app.plot_motion.series) == len(app.plot_motion.data) == motion
+    finally:
+        app.stop()
+
+
+@pytest.mark.browser
+def test_upload_in_a_browser(tmp_path):
+    """The Measurement folder's upload control in headless Chromium: the file reaches the server, the
+    run restarts from its release, the legend shows the measured curves, and the page has no errors."""
+    sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
+    import shutil
+
+    from test_browser import CHROMIUM_ARGS, Server, free_port
+
+    chromium = shutil.which("chromium")
+    assert chromium, "Debian's chromium is not installed (.ci/run installs it: apt-get install chromium)"
+    path = write_csv(tmp_path / "measured.csv", "t,z,theta", *lumped_series())
+    port = free_port()
+    server = Server(port)
+    errors = []
+    try:
+        server.wait_for(rf"serving at http://127\.0\.0\.1:{port}", 120)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, headless=True, args=CHROMIUM_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1400, "height": 1000})
+                page.on("pageerror", lambda e: errors.append(str(e)))
+                page.goto(f"http://127.0.0.1:{port}")
+                page.get_by_text("displacement =").first.wait_for(timeout=120_000)
+                page.get_by_text("Measurement", exact=True).first.click()
+                page.locator("input[type=file]").first.set_input_files(str(path))
+                server.wait_for(r"measurement measured\.csv: release at t = 0\.00 s, 20\.0 mm", 60)
+                server.wait_for(r"restart \d+: .*start equilibrium, displacement 20\.0", 30)
+                page.get_by_text("measured displacement [mm]").first.wait_for(timeout=30_000)
+                page.get_by_text("Drawn dashed over the live plots").first.wait_for(timeout=30_000)
+            finally:
+                browser.close()
+    finally:
+        code = server.stop()
+    assert code == 0
+    assert not errors, errors

@@ -36,6 +36,8 @@ class Actions(Protocol):
     def launch_mode(self, which: int) -> int | None: ...
     def start_recording(self): ...
     def stop_recording(self): ...
+    def load_measurement(self, name: str, content: bytes, client=None) -> int | None: ...
+    def clear_measurement(self) -> None: ...
     def notify(self, title: str, body: str, error: bool = False, client=None) -> None: ...
 
 
@@ -79,6 +81,7 @@ class Controls:
     def __init__(self, server: viser.ViserServer, params: Parameters, live: LiveSettings, session: LiveSession,
                  scene: Scene, actions: Actions):
         self.session, self.scene, self.actions = session, scene, actions
+        self.server = server
         self.pending = Debounce()
         gui = server.gui
         lo, hi = params.bob.eccentricity_range
@@ -127,6 +130,14 @@ class Controls:
                 vu.Series(label="bounce alone", stroke="#7f7f7f", width=1, dash=(4, 4)),
                 vu.Series(label="twist alone", stroke="#bcbd22", width=1, dash=(4, 4))), aspect=1.6)
             self.gui_crossing_now = gui.add_markdown("")
+        with gui.add_folder("Measurement", expand_by_default=False):
+            self.gui_measure_info = gui.add_markdown(
+                "A measured series drawn dashed over the live plots, the run restarted from its release: a CSV "
+                "of t [s], z [m], theta [rad], or a phone's phyphox export (acceleration and gyroscope; CSV or "
+                ".zip). `wilberviz fit` identifies it.")
+            self.gui_measure_upload = gui.add_upload_button("Load measured CSV", icon=viser.Icon.UPLOAD,
+                                                            mime_type=".csv,.txt,.zip")
+            self.gui_measure_clear = gui.add_button("Clear measurement", disabled=True)
         with gui.add_folder("View", expand_by_default=False):
             self.gui_thickness = gui.add_slider("Wire thickness (projector)", min=1.0, max=6.0, step=0.5,
                                                 initial_value=scene.thickness)
@@ -177,6 +188,13 @@ class Controls:
         self.gui_thickness.on_update(lambda event: scene.set_thickness(self.gui_thickness.value))
         self.gui_detail.on_update(lambda event: scene.set_detail(self.gui_detail.value))
         self.gui_stripe.on_update(lambda event: scene.set_stripe(self.gui_stripe.value))
+
+        @self.gui_measure_upload.on_upload
+        def _(event) -> None:
+            f = self.gui_measure_upload.value
+            actions.load_measurement(f.name, f.content, client=getattr(event, "client", None))
+
+        self.gui_measure_clear.on_click(lambda event: actions.clear_measurement())
 
         @self.gui_record.on_update
         def _(event) -> None:

@@ -179,13 +179,14 @@ def read_positions(path: Path, columns: tuple[str, str, str] = POSITION_COLUMNS)
     return positions_of(parse_table(read_text(path), str(path)), columns)
 
 
-def positions_of(table: Table, columns: tuple[str, str, str] = POSITION_COLUMNS) -> Series:
-    """z [m] and theta [rad] against t [s] from ``table``, columns named ``columns``."""
+def positions_of(table: Table, columns: tuple[str, str, str] = POSITION_COLUMNS,
+                 hint: str = "name the time, z and theta columns with --columns T,Z,THETA") -> Series:
+    """z [m] and theta [rad] against t [s] from ``table``, columns named ``columns`` (else ``hint``)."""
     idx = []
     for c in columns:
         j = table.find(c)
         if j is None:
-            raise _missing(table, c, "name the time, z and theta columns with --columns T,Z,THETA")
+            raise _missing(table, c, hint)
         idx.append(j)
     t, z, theta = _checked(table, idx)
     return Series(t, z, theta)
@@ -220,7 +221,8 @@ def read_phyphox(path: Path, columns: tuple[str, str, str] | None = None) -> Ser
     return phyphox_of(_tables(path), str(path), columns)
 
 
-def phyphox_of(tables: list[Table], name: str, columns: tuple[str, str, str] | None = None) -> Series:
+def phyphox_of(tables: list[Table], name: str, columns: tuple[str, str, str] | None = None,
+               hint: str = "name other columns with --columns T,A,W") -> Series:
     """The vertical acceleration and the rotation rate from the ``tables`` of a phyphox export. The
     phone lies flat on the bob: its z axis is the spring's. Where the two sensors have their own time
     axes, both are interpolated linearly onto one uniform axis at the slower sensor's step, over the
@@ -235,14 +237,14 @@ def phyphox_of(tables: list[Table], name: str, columns: tuple[str, str, str] | N
             if j is not None:
                 tj = table.find(time_key)
                 if tj is None:
-                    raise _missing(table, time_key, "name the time column with --columns T,A,W")
+                    raise _missing(table, time_key, hint)
                 found[role] = _checked(table, [tj, j])
                 break
         else:
-            hint = ("a phyphox export has 'Acceleration z (m/s^2)' (Accelerometer.csv) and 'Gyroscope z (rad/s)' "
-                    "(Gyroscope.csv); name other columns with --columns T,A,W")
+            what = ("a phyphox export has 'Acceleration z (m/s^2)' (Accelerometer.csv) and 'Gyroscope z (rad/s)' "
+                    f"(Gyroscope.csv); {hint}")
             everything = Table(name, sum((t.columns for t in tables), []), [], np.empty(0, dtype=int))
-            raise _missing(tables[0] if len(tables) == 1 else everything, key, hint)
+            raise _missing(tables[0] if len(tables) == 1 else everything, key, what)
     (ta, a), (tw, w) = found["acceleration"], found["rate"]
     if len(ta) == len(tw) and np.array_equal(ta, tw):
         return Series(ta, a, w, rates=True)
@@ -269,19 +271,22 @@ def read_series(path: Path, columns: str | None, phyphox: bool) -> Series:
     return read_positions(path, names or POSITION_COLUMNS)
 
 
+UPLOAD_HINT = "the app reads the columns t, z, theta, or phyphox's acceleration z and gyroscope z"
+
+
 def series_from_upload(name: str, content: bytes) -> Series:
     """The series in an uploaded file (the app's upload control): a .zip of phyphox's export, or one
     CSV holding phyphox's acceleration and gyroscope columns, or else t, z, theta columns."""
     if name.lower().endswith(".zip"):
-        return phyphox_of(_zip_tables(io.BytesIO(content), name), name)
+        return phyphox_of(_zip_tables(io.BytesIO(content), name), name, hint=UPLOAD_HINT)
     try:
         text = content.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise DataError(f"{name}: not a text (CSV) file") from None
     table = parse_table(text, name)
     if table.find(PHYPHOX_ACCELERATION) is not None or table.find(PHYPHOX_GYROSCOPE) is not None:
-        return phyphox_of([table], name)
-    return positions_of(table)
+        return phyphox_of([table], name, hint=UPLOAD_HINT)
+    return positions_of(table, hint=UPLOAD_HINT)
 
 
 @dataclass

@@ -14,6 +14,7 @@ import math
 from collections import deque
 
 import numpy as np
+import viser.uplot as vu
 
 from wilberviz.solver.pendulum.model import ALPHA, Z
 from wilberviz.solver.studies.analysis import potential_above, uncoupled_energies
@@ -25,6 +26,11 @@ from .live import LiveSession, Worker
 
 PLOT_WINDOW = 20.0          # [s] of simulated time in the live plots
 CROSSING_STEP = 0.25        # [mm] grid of the avoided-crossing plot
+# a loaded measurement (wilberviz.lab.Overlay) over the live plots: dashed, in the colours of the run's curves
+MEASURED_MOTION = (vu.Series(label="measured displacement [mm]", stroke="#1f77b4", width=1.5, dash=(6, 4)),
+                   vu.Series(label="measured twist [deg]", stroke="#d62728", width=1.5, dash=(6, 4)))
+MEASURED_ENERGY = (vu.Series(label="measured bouncing", stroke="#0b3d91", width=2, dash=(6, 4)),
+                   vu.Series(label="measured twisting", stroke="#b30000", width=2, dash=(6, 4)))
 
 
 class History:
@@ -56,6 +62,9 @@ class Readouts:
     def __init__(self, controls: Controls, session: LiveSession):
         self.controls, self.session = controls, session
         self._crossing: tuple[np.ndarray, AvoidedCrossing] | None = None
+        self.measurement = None             # a wilberviz.lab.Overlay, drawn over the live plots
+        self._series = (controls.plot_motion.series, controls.plot_energy.series)
+        self._overlaid = False
 
     def show(self, w: Worker, history: History, frame: Frame | None, initial: tuple[float, float] | None) -> None:
         """The status line and readout of worker ``w`` at the last ``frame`` shown, and the plots of
@@ -87,16 +96,41 @@ class Readouts:
         if not len(t):
             return
         z_mm, twist_deg = z * 1e3, np.degrees(twist)
-        c.plot_motion.data = (t, z_mm, twist_deg)
+        motion = (t, z_mm, twist_deg)
         if tune is not None:
             E_b, E_t = uncoupled_energies(z, twist, tune.k, tune.delta, T_trans, T_rot)
         else:                                    # until the stiffnesses are known: kinetic parts only
             E_b, E_t = T_trans, T_rot
-        c.plot_energy.data = (t,) + tuple(x * 1e3 for x in (E_b, E_t, T_trans, T_rot, dV))
+        energy = (t,) + tuple(x * 1e3 for x in (E_b, E_t, T_trans, T_rot, dV))
+        m = self.measurement
+        if m is not None:
+            # the measurement at the run's times; its energies as the run's, with the bob's vertical and
+            # axial kinetic energy (the FE model's mass and I_zz) and the same stiffnesses
+            zm, vzm, thm, vtm = m.at(t)
+            mp = w.model.mass_properties if w.model is not None else None
+            T_z = 0.5 * mp.mass * vzm**2 if mp else np.zeros_like(t)
+            T_t = 0.5 * mp.Theta[2, 2] * vtm**2 if mp else np.zeros_like(t)
+            Em_b, Em_t = uncoupled_energies(zm, thm, tune.k, tune.delta, T_z, T_t) if tune else (T_z, T_t)
+            motion += (zm * 1e3, np.degrees(thm))
+            energy += (Em_b * 1e3, Em_t * 1e3)
+        self._plot(motion, energy, m is not None)
         L = s.statics.lumped(s.params)
         if L is not None and initial is not None:
             z_l, th_l = L.simulate(t, z0=initial[0], theta0=initial[1])
             c.plot_lumped.data = (t, z_mm, z_l * 1e3, twist_deg, np.degrees(th_l))
+
+    def _plot(self, motion: tuple, energy: tuple, overlaid: bool) -> None:
+        """Write the live plots; with a measurement their series carry its dashed curves (the series and
+        the data change in one message, so that a tab never sees them of different lengths)."""
+        c = self.controls
+        with c.server.atomic():
+            if overlaid != self._overlaid:
+                extra = (MEASURED_MOTION, MEASURED_ENERGY) if overlaid else ((), ())
+                c.plot_motion.series = self._series[0] + extra[0]
+                c.plot_energy.series = self._series[1] + extra[1]
+                self._overlaid = overlaid
+            c.plot_motion.data = motion
+            c.plot_energy.data = energy
 
     def show_modes(self) -> None:
         """The Normal-modes panel: the avoided crossing over the screw (computed once) and the lumped

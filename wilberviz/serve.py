@@ -9,8 +9,8 @@ The app is put together from small parts, one role each:
 - :mod:`wilberviz.player`: the thread that plays finished frames into the scene, the plots and a recording.
 
 :class:`App` owns the server and these parts and does what the controls ask (restart, tune the nuts,
-launch a normal mode, record). Every tab sees the same pendulum and the same controls (``server.gui``
-is shared).
+launch a normal mode, record, draw a measured series over the plots: :mod:`wilberviz.lab`). Every tab
+sees the same pendulum and the same controls (``server.gui`` is shared).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from wilberviz.solver.studies.lumped import LumpedModel
 from wilberviz.solver.studies.tune import mode_start
 
 from .controls import Controls
-from .live import LiveError, LiveSession, LiveSettings, Statics
+from .live import DISPLACEMENT_RANGE, TWIST_RANGE, LiveError, LiveSession, LiveSettings, Statics
 from .player import Player
 from .readouts import Readouts
 from .scene import Scene
@@ -160,6 +160,40 @@ class App:
         disp, twist = mode_start(lumped, which, amplitude=amplitude, max_twist=max_twist)
         self.controls.show_start("equilibrium", disp, twist)
         return self.restart(start="equilibrium", displacement=disp, twist=twist)
+
+    # -- a measurement -------------------------------------------------------------------------
+    def load_measurement(self, name: str, content: bytes, client=None) -> int | None:
+        """Draw an uploaded measured series (:func:`wilberviz.lab.overlay_from_upload`) over the live
+        plots and restart the run at rest from its release, on the same time axis. Bad data is a
+        notification (the run goes on); a release beyond the app's start ranges is clamped and said."""
+        from wilberviz.solver.studies.identification import IdentificationError
+
+        from .lab import DataError, overlay_from_upload
+
+        try:
+            m = overlay_from_upload(name, content)
+        except (DataError, IdentificationError) as exc:
+            self.notify("Measurement not loaded", str(exc), error=True, client=client)
+            return None
+        disp = min(max(m.displacement, DISPLACEMENT_RANGE[0]), DISPLACEMENT_RANGE[1])
+        twist = min(max(m.twist, TWIST_RANGE[0]), TWIST_RANGE[1])
+        if (disp, twist) != (m.displacement, m.twist):
+            self.notify("Measurement", f"its release ({m.displacement * 1e3:.1f} mm, {math.degrees(m.twist):.1f} deg) "
+                        f"lies beyond the app's start: the run starts at {disp * 1e3:.1f} mm, "
+                        f"{math.degrees(twist):.1f} deg", client=client)
+        self.readouts.measurement = m
+        c = self.controls
+        c.gui_measure_info.content = m.summary()
+        c.gui_measure_clear.disabled = False
+        c.show_start("equilibrium", disp, twist)
+        self.log(f"measurement {name}: release at t = {m.release_time:.2f} s, {m.displacement * 1e3:.1f} mm, "
+                 f"{math.degrees(m.twist):.1f} deg")
+        return self.restart(start="equilibrium", displacement=disp, twist=twist)
+
+    def clear_measurement(self) -> None:
+        self.readouts.measurement = None
+        self.controls.gui_measure_clear.disabled = True
+        self.controls.gui_measure_info.content = "No measurement loaded."
 
     # -- recording -------------------------------------------------------------------------------
     def start_recording(self) -> Path | None:
