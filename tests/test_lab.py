@@ -369,3 +369,19 @@ def test_upload_in_a_browser(tmp_path):
         code = server.stop()
     assert code == 0
     assert not errors, errors
+
+
+def test_fit_out_without_matplotlib_says_how_to_install_it(tmp_path):
+    """The figure is the plots extra's: without matplotlib `fit --out` is one line naming it, before any work."""
+    import subprocess
+    import sys
+
+    from test_plots_extra import WITHOUT_MATPLOTLIB
+
+    data = write_csv(tmp_path / "run.csv", "t,z,theta", *lumped_series())
+    r = subprocess.run([sys.executable, "-c", WITHOUT_MATPLOTLIB, "fit", str(data), "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'pip install "wilberviz[plots]"' in lines[0], r.stderr
+    assert not (tmp_path / "out" / "fit.json").exists()
