@@ -213,7 +213,8 @@ class ModalFit:
         A = p[6:10:2] + 1j * p[7:10:2]
         b = p[_B]
         E = np.exp(np.outer(np.asarray(t, dtype=float) - self.t0, lam)) * (lam**order * A)
-        return np.real(E @ np.cos(b)), np.real(E @ (self.scale * np.sin(b)))
+        return np.real(E[:, 0] * np.cos(b[0]) + E[:, 1] * np.cos(b[1])), \
+            np.real(self.scale * (E[:, 0] * np.sin(b[0]) + E[:, 1] * np.sin(b[1])))
 
     def positions(self, t) -> tuple[np.ndarray, np.ndarray]:
         """(z [m], theta [rad]) of the fitted modes at ``t`` [s], about the equilibrium."""
@@ -275,7 +276,10 @@ def _grid_start(series: Series) -> tuple[float, float, list[np.ndarray]]:
     """The pair of frequencies (f_a near the spectral peak, f_b anywhere in [f_a/2, 2 f_a]) whose two
     harmonics plus a straight line fit both channels best (linear least squares per pair, the channels
     weighted by their variance). Returns f_a, f_b [Hz] and per channel the complex amplitudes
-    ``a - i b`` of ``a cos + b sin`` at f_a and f_b."""
+    ``a - i b`` of ``a cos + b sin`` at f_a and f_b.
+
+    Every inner product of the pairs' normal equations comes out of two matrix products over the
+    whole grid (a few BLAS calls, not one per pair: many small ones are slow on a busy host)."""
     fp = _spectral_peak(series)
     T = series.duration
     q = max(1, min(len(series.t) // 3000, int(1.0 / (16 * fp * series.dt))))     # >= 16 samples a period
@@ -284,27 +288,34 @@ def _grid_start(series: Series) -> tuple[float, float, list[np.ndarray]]:
     tn = 2 * (t - t[0]) / T - 1
     fa_grid = fp + np.arange(-10, 11) * 0.1 / T
     fb_grid = np.arange(0.5 * fp, 2.0 * fp, 0.2 / T)
-    C, S = np.cos(2 * math.pi * np.outer(t - t[0], fb_grid)), np.sin(2 * math.pi * np.outer(t - t[0], fb_grid))
+    na, G = len(fa_grid), len(fb_grid)
+    pa, pb = 2 * math.pi * np.outer(t - t[0], fa_grid), 2 * math.pi * np.outer(t - t[0], fb_grid)
+    left = np.column_stack([np.cos(pa), np.sin(pa), np.ones_like(t), tn])              # N x (2 na + 2)
+    C, S = np.cos(pb), np.sin(pb)
+    Y = np.column_stack(ys)
+    LL = left.T @ left
+    LR = left.T @ np.column_stack([C, S, Y])                                          # (2 na + 2) x (2 G + 2)
+    CY, SY = C.T @ Y, S.T @ Y                                                         # G x 2
     CC, SS, CS = (C * C).sum(0), (S * S).sum(0), (C * S).sum(0)
     norms = [float(_detrended(t, y) @ _detrended(t, y)) for y in ys]
+    yy = [float(y @ y) for y in ys]
     best = (math.inf, None, None, None)
-    G = len(fb_grid)
-    for fa in fa_grid:
-        ph = 2 * math.pi * fa * (t - t[0])
-        F = np.column_stack([np.cos(ph), np.sin(ph), np.ones_like(t), tn])
+    for a, fa in enumerate(fa_grid):
+        idx = [a, na + a, 2 * na, 2 * na + 1]          # the columns cos f_a, sin f_a, 1, t of ``left``
         A = np.zeros((G, 6, 6))
-        A[:, :4, :4] = F.T @ F
-        FC, FS = F.T @ C, F.T @ S
+        A[:, :4, :4] = LL[np.ix_(idx, idx)]
+        FC, FS = LR[idx, :G], LR[idx, G:2 * G]
         A[:, :4, 4], A[:, :4, 5] = FC.T, FS.T
         A[:, 4, :4], A[:, 5, :4] = FC.T, FS.T
         A[:, 4, 4], A[:, 5, 5], A[:, 4, 5], A[:, 5, 4] = CC, SS, CS, CS
         A += 1e-12 * np.trace(A, axis1=1, axis2=2)[:, None, None] * np.eye(6)
         cost = np.zeros(G)
         xs = []
-        for y, norm in zip(ys, norms):
-            rhs = np.concatenate([np.broadcast_to(F.T @ y, (G, 4)), (C.T @ y)[:, None], (S.T @ y)[:, None]], axis=1)
+        for c, norm in enumerate(norms):
+            rhs = np.concatenate([np.broadcast_to(LR[idx, 2 * G + c], (G, 4)), CY[:, c:c + 1], SY[:, c:c + 1]],
+                                 axis=1)
             x = np.linalg.solve(A, rhs[..., None])[..., 0]
-            cost += (y @ y - np.einsum("gi,gi->g", rhs, x)) / max(norm, 1e-300)
+            cost += (yy[c] - np.einsum("gi,gi->g", rhs, x)) / max(norm, 1e-300)
             xs.append(x)
         cost[np.abs(fb_grid - fa) < 0.5 / T] = math.inf          # not resolvable in the record
         g = int(np.argmin(cost))
@@ -320,10 +331,14 @@ def _evaluate(p: np.ndarray, tt: np.ndarray, tn: np.ndarray, orders, scale: floa
     lam = -p[_S] + 1j * p[_W]
     A = p[6:10:2] + 1j * p[7:10:2]
     b = p[_B]
-    E = np.exp(np.outer(tt, lam))
+    e0, e1 = np.exp(lam[0] * tt), np.exp(lam[1] * tt)
     shapes = (np.cos(b), scale * np.sin(b))
     line = p[_P]
-    return [np.real(E @ (shapes[c] * lam ** orders[c] * A)) + line[2 * c] + line[2 * c + 1] * tn for c in (0, 1)]
+    out = []
+    for c in (0, 1):
+        v = shapes[c] * lam ** orders[c] * A            # elementwise, not a matrix product (see _grid_start)
+        out.append(np.real(e0 * v[0] + e1 * v[1]) + line[2 * c] + line[2 * c + 1] * tn)
+    return out
 
 
 def _correlation_time(r: np.ndarray) -> float:
