@@ -45,6 +45,7 @@ POSITION_COLUMNS = ("t", "z", "theta")
 PHYPHOX_TIME = re.compile(r"^time\b", re.I)
 PHYPHOX_ACCELERATION = re.compile(r"^(linear )?acceleration z\b", re.I)
 PHYPHOX_GYROSCOPE = re.compile(r"^gyroscope z\b", re.I)
+FIGURE = "wilberviz fit --out draws fit.png"      # what needs matplotlib (wilberviz/plots.py)
 FE_DT = 2.5e-3                 # [s] the FE run's step: the app's live step (README, "The app")
 
 
@@ -574,11 +575,9 @@ def _share(L, z, zdot, theta, thetadot, period: float, dt: float) -> np.ndarray:
 
 def plot(res: Result, path: Path, fe=None) -> None:
     """fit.png: z and theta (measured, lumped model, FE run), the energy exchange and the residuals."""
-    import matplotlib
+    from .plots import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot(FIGURE)
     fit, ident = res.fit, res.ident
     s = fit.series.uniform()
     t = np.asarray(s.t)
@@ -657,18 +656,13 @@ def fit(
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON (SI units)."),
 ) -> None:
     """Identify a measured pendulum: normal frequencies, beat, stiffnesses k, delta and the coupling."""
-    from wilberviz.cli import build_parameters, fail
+    from wilberviz.cli import build_parameters, fail, need_plots
 
     for name, v in (("--mass", mass), ("--inertia", inertia)):
         if v is not None and not (math.isfinite(v) and v > 0):
             fail(f"{name} {v:g} is out of range: must be > 0")
     if out is not None:
-        try:
-            import matplotlib  # noqa: F401 - checked before any work
-        except ModuleNotFoundError as exc:
-            if exc.name != "matplotlib":
-                raise
-            fail('wilberviz fit --out draws fit.png with matplotlib: pip install "wilberviz[plots]"')
+        need_plots(FIGURE)                 # before any work
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
