@@ -39,6 +39,7 @@ from wilberviz.solver.studies.identification import (
     measured_motion,
     release_state,
 )
+from wilberviz.solver.studies.lumped import spring_share
 
 POSITION_COLUMNS = ("t", "z", "theta")
 # phyphox's column names (its accelerometer with or without g, its gyroscope), matched case-insensitively
@@ -358,13 +359,13 @@ def pendulum_of(params: Parameters, config_given: bool, mass: float | None, iner
     and of its axial inertia m_spring R^2 (the config's spring, the paper's without ``--config``)."""
     sp = params.spring
     m_s = sp.mass
-    I_s = m_s * sp.coil_radius**2 / 3
+    m_third, I_s = spring_share(m_s, sp.coil_radius)
     spring = "the config's" if config_given else "the paper's; --config for yours"
     mp = mass_properties(params.bob)
     if mass is not None:
-        m, m_src = mass + m_s / 3, f"--mass plus a third of the spring's {m_s * 1e3:.2f} g ({spring})"
+        m, m_src = mass + m_third, f"--mass plus a third of the spring's {m_s * 1e3:.2f} g ({spring})"
     elif config_given:
-        m, m_src = mp.mass + m_s / 3, f"the config's bob plus a third of its spring's {m_s * 1e3:.2f} g"
+        m, m_src = mp.mass + m_third, f"the config's bob plus a third of its spring's {m_s * 1e3:.2f} g"
     else:
         m, m_src = None, "unknown: give --mass KG (the bob's) or --config FILE for the stiffnesses"
     if inertia is not None:

@@ -17,7 +17,7 @@ import numpy as np
 import viser.uplot as vu
 
 from wilberviz.solver.pendulum.model import ALPHA, Z
-from wilberviz.solver.studies.analysis import potential_above, uncoupled_energies
+from wilberviz.solver.studies.analysis import potential_above, uncoupled_energies, uncoupled_energies_of_motion
 from wilberviz.solver.studies.lumped import AvoidedCrossing, avoided_crossing
 from wilberviz.solver.studies.simulation import Frame
 
@@ -108,9 +108,9 @@ class Readouts:
             # axial kinetic energy (the FE model's mass and I_zz) and the same stiffnesses
             zm, vzm, thm, vtm = m.at(t)
             mp = w.model.mass_properties if w.model is not None else None
-            T_z = 0.5 * mp.mass * vzm**2 if mp else np.zeros_like(t)
-            T_t = 0.5 * mp.Theta[2, 2] * vtm**2 if mp else np.zeros_like(t)
-            Em_b, Em_t = uncoupled_energies(zm, thm, tune.k, tune.delta, T_z, T_t) if tune else (T_z, T_t)
+            m_I = (mp.mass, mp.Theta[2, 2]) if mp else (0.0, 0.0)
+            k_delta = (tune.k, tune.delta) if tune else (0.0, 0.0)
+            Em_b, Em_t = uncoupled_energies_of_motion(zm, vzm, thm, vtm, *m_I, *k_delta)
             motion += (zm * 1e3, np.degrees(thm))
             energy += (Em_b * 1e3, Em_t * 1e3)
         self._plot(motion, energy, m is not None)

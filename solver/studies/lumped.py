@@ -112,14 +112,23 @@ class LumpedModel:
         return z, th
 
 
+def spring_share(spring_mass: float, coil_radius: float) -> tuple[float, float]:
+    """(m, I) the spring adds to the bob's mass and axial inertia: a third of its mass ``spring_mass``
+    [kg] and of its axial inertia m R^2 (coil radius R [m]), the classical effective additions of a
+    spring whose displacement grows linearly along it (module docstring).
+
+    >>> spring_share(0.03, 0.01)
+    (0.01, 1e-06)
+    """
+    return spring_mass / 3, spring_mass * coil_radius**2 / 3
+
+
 def identify(model, tune) -> LumpedModel:
     """The lumped model of an FE ``model`` (a :class:`wilberviz.solver.pendulum.model.Pendulum`) from its tangent
     stiffnesses ``tune`` (:func:`wilberviz.solver.pendulum.model.tuning`) and a third of the wire's mass and inertia."""
     mp = model.mass_properties
-    m_wire = model.beam.mass
-    R = model.params.spring.coil_radius
-    return LumpedModel(m=mp.mass + m_wire / 3, I=mp.Theta[2, 2] + m_wire * R**2 / 3,
-                       k=tune.k, delta=tune.delta, coupling=tune.coupling)
+    m_s, I_s = spring_share(model.beam.mass, model.params.spring.coil_radius)
+    return LumpedModel(m=mp.mass + m_s, I=mp.Theta[2, 2] + I_s, k=tune.k, delta=tune.delta, coupling=tune.coupling)
 
 
 @dataclass(frozen=True)
