@@ -773,16 +773,16 @@ def _settings_note(fixed: dict) -> str:
 
 
 def write_map(rows: list[dict], path: Path, fixed: dict) -> dict:
-    """``map.png``: the exchange fraction (left) and the beat period (right) over eccentricity x
+    """``map.png``: the exchange fraction (left) and the beat period (middle) over eccentricity x
     pull-down, with the linear tuning at the equilibrium (dashed) and over the swing (line), the best
     eccentricity per pull-down (stars), the runs whose coils came closer than the wire diameter
-    (crosses) and the failed runs (grey). Returns :func:`map_findings`."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    (crosses) and the failed runs (grey); right, the three tuning lines zoomed in on e. Returns
+    :func:`map_findings`."""
     import numpy as np
 
+    from .plots import pyplot
+
+    plt = pyplot("wilberviz study draws map.png")
     found = map_findings(rows)
     es = sorted({r["eccentricity_mm"] for r in rows})
     amps = sorted({r["displacement_mm"] for r in rows})
@@ -798,30 +798,35 @@ def write_map(rows: list[dict], path: Path, fixed: dict) -> dict:
         return np.ma.masked_invalid(a)
 
     plt.rcParams.update({"font.size": 17})
-    fig, axes = plt.subplots(1, 2, figsize=(20, 8.5), sharey=True)
+    fig, axes = plt.subplots(1, 3, figsize=(26, 9), sharey=True, gridspec_kw={"width_ratios": [1, 1, 0.62]})
     panels = (("exchange_fraction", "largest fraction of energy moved into twisting", "viridis", (0.0, 1.0)),
               ("beat_period_s", "beat period [s]", "cividis", (None, None)))
     xe, ya = _edges(es), _edges(amps)
     per = found["per_displacement"]
-    for ax, (key, label, cmap, (vmin, vmax)) in zip(axes, panels):
+    e_lin = found["tuning_eccentricity_mm"]
+    sw = [(p["swing_tuning_eccentricity_mm"], p["displacement_mm"]) for p in per
+          if p["swing_tuning_eccentricity_mm"] is not None]
+    best = [(p["best_eccentricity_mm"], p["displacement_mm"]) for p in per if p["best_eccentricity_mm"] is not None]
+    touch = [(t["eccentricity_mm"], t["displacement_mm"]) for t in found["coils_touch"]]
+    bad = [(r["eccentricity_mm"], r["displacement_mm"]) for r in rows if r.get("error")]
+
+    def lines(ax, light: bool) -> None:
+        c = "w" if light else "k"
+        if e_lin is not None:
+            ax.axvline(e_lin, color=c, ls="--", lw=2.5, label=f"linear tuning at the equilibrium ({e_lin:.2f} mm)")
+        if sw:
+            ax.plot(*zip(*sw), "-o", color=c, lw=2.5, ms=7, label="linear tuning over the swing (δm/k)")
+        if best:
+            ax.plot(*zip(*best), "-*", color="#e8112d", lw=2, ms=20, mec="k", label="best eccentricity (FE runs)")
+
+    for ax, (key, label, cmap, (vmin, vmax)) in zip(axes[:2], panels):
         cm = plt.get_cmap(cmap).with_extremes(bad="0.8")
         mesh = ax.pcolormesh(xe, ya, field_of(key), cmap=cm, vmin=vmin, vmax=vmax, shading="flat")
         cb = fig.colorbar(mesh, ax=ax, pad=0.02)
         cb.set_label(label)
-        e_lin = found["tuning_eccentricity_mm"]
-        if e_lin is not None:
-            ax.axvline(e_lin, color="w", ls="--", lw=2.5, label=f"linear tuning at the equilibrium ({e_lin:.2f} mm)")
-        sw = [(p["swing_tuning_eccentricity_mm"], p["displacement_mm"]) for p in per
-              if p["swing_tuning_eccentricity_mm"] is not None]
-        if sw:
-            ax.plot(*zip(*sw), "-o", color="w", lw=2.5, ms=6, label="linear tuning over the swing (δm/k)")
-        best = [(p["best_eccentricity_mm"], p["displacement_mm"]) for p in per if p["best_eccentricity_mm"] is not None]
-        if best:
-            ax.plot(*zip(*best), "-*", color="#e8112d", lw=2, ms=20, mec="k", label="best eccentricity (FE runs)")
-        touch = [(t["eccentricity_mm"], t["displacement_mm"]) for t in found["coils_touch"]]
+        lines(ax, light=True)
         if touch:
             ax.plot(*zip(*touch), "x", color="k", ms=14, mew=3, label="coils closer than the wire diameter")
-        bad = [(r["eccentricity_mm"], r["displacement_mm"]) for r in rows if r.get("error")]
         if bad:
             ax.plot(*zip(*bad), "s", mfc="none", mec="k", ms=14, mew=2, label="failed run (grey)")
         ax.set_xlim(xe[0], xe[-1])
@@ -829,7 +834,24 @@ def write_map(rows: list[dict], path: Path, fixed: dict) -> dict:
         ax.set_xlabel("nut eccentricity e [mm]")
         ax.set_title(label[0].upper() + label[1:])
     axes[0].set_ylabel("pull-down from the equilibrium [mm]")
-    axes[0].legend(loc="upper left", fontsize=12, framealpha=0.85)
+    # the third panel: the same lines, zoomed in on where they lie
+    z = axes[2]
+    lines(z, light=False)
+    xs = [x for x, _ in sw + best] + ([e_lin] if e_lin is not None else [])
+    if xs:
+        lo, hi = min(xs), max(xs)
+        pad = max(0.15, 0.15 * (hi - lo))
+        z.set_xlim(lo - pad, hi + pad)
+    z.set_ylim(ya[0], ya[-1])
+    z.grid(alpha=0.4)
+    z.set_xlabel("nut eccentricity e [mm] (zoomed)")
+    z.set_title("Where the tuning lies")
+    handles, labels = z.get_legend_handles_labels()        # black lines; the heat maps' markers beside them
+    for h, lab in zip(*axes[0].get_legend_handles_labels()):
+        if lab not in labels:
+            handles.append(h)
+            labels.append(lab)
+    z.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize=13, framealpha=0.9)
     note = _settings_note(fixed)
     fig.suptitle(f"Wilberforce pendulum, {len(rows)} nonlinear FE runs ({note})", fontsize=18)
     fig.tight_layout()
@@ -938,12 +960,14 @@ def study_command(
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             _fail(f"--out {out}: cannot create the directory ({exc.strerror})")
+    from .plots import PlotsMissing, pyplot
+
     try:
-        import matplotlib  # noqa: F401
+        pyplot("wilberviz study draws map.png")
         plots = True
-    except ModuleNotFoundError:
+    except PlotsMissing as exc:              # the table is worth having without the map
         plots = False
-        typer.echo('note: map.png needs matplotlib (pip install "wilberviz[plots]"); writing the table only', err=True)
+        typer.echo(f"note: {exc}; writing the table only", err=True)
 
     done = table.done(retry_failed)
     todo = [r for r in plan.runs if r.run_id not in done]
