@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import fields
 
 import numpy as np
 
@@ -137,8 +136,3 @@ def measure_run(params: Parameters, settings: RunSettings, stop: Callable[[], bo
     if error is not None and not isinstance(error, StepError):
         raise error
     return out, error
-
-
-def settings_dict(settings: RunSettings) -> dict:
-    """The fields of ``settings`` as a plain dict (what a task sends to a worker)."""
-    return {f.name: getattr(settings, f.name) for f in fields(settings)}
