@@ -35,7 +35,6 @@ import signal
 import socket
 import sys
 import time
-import tomllib
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -159,15 +158,12 @@ def load_spec(path: Path) -> Spec:
 
     Names are checked here, values against their ranges when the grid is planned."""
     where = f"--spec {path}"
+    from wilberviz.solver.pendulum.params import ParameterError, Parameters, read_toml
+
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise StudyError(f"{where}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise StudyError(f"{where}: cannot be read ({exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{where}: not valid TOML ({exc})") from None
-    from wilberviz.solver.pendulum.params import Parameters
+        data = read_toml(path, "--spec")
+    except ParameterError as exc:
+        raise StudyError(str(exc)) from None
 
     base = Parameters()
     spec = Spec()

@@ -268,19 +268,24 @@ class Parameters:
 _SECTIONS = ("spring", "discretization", "bob", "environment")
 
 
+def read_toml(path: str | Path, what: str = "config file") -> dict:
+    """The TOML table of ``path``, or a one-line ParameterError naming ``what`` and the problem."""
+    where = f"{what} {str(path)!r}"
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"{where} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"{where} cannot be read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{where} is not valid TOML: {exc}") from None
+
+
 def load_parameters(path: str | Path | None = None, **overrides: dict[str, Any]) -> Parameters:
     """The paper's parameters, overridden by a TOML file (if given), then by ``overrides``."""
     params = Parameters()
     if path is not None:
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ParameterError(f"config file {str(path)!r} does not exist") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ParameterError(f"config file {str(path)!r} cannot be read: {exc}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ParameterError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
+        data = read_toml(path)
         for key, val in data.items():
             if not isinstance(val, dict):
                 raise ParameterError(f"config file {str(path)!r}: top-level key {key!r} must be a [section]; "
