@@ -95,6 +95,7 @@ def test_a_run_launched_along_a_normal_mode_stays_in_it(paper_card, lumped, whic
     assert share[5:-5].min() > 0.95, share.min()
 
 
+@pytest.mark.slow          # seven command-line starts of 2 s each: the whole suite checks them
 @pytest.mark.parametrize("arg, words", [
     ("0:25:0.5", "0 mm is off the screw"),
     ("10:5:0.5", "empty or reversed"),

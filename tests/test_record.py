@@ -99,6 +99,7 @@ def test_ctrl_c_leaves_a_readable_file(tmp_path):
     assert 0 < len(spring) < 1201                  # what was recorded up to then, not the whole run
 
 
+@pytest.mark.slow          # two command-line starts: the whole suite checks them
 @pytest.mark.parametrize("target, words", [("missing/run.rrd", "does not exist"), ("/proc/run.rrd", "cannot write")])
 def test_bad_output_path_fails_at_once(tmp_path, target, words):
     out = tmp_path / target if not target.startswith("/") else Path(target)
