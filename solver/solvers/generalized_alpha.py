@@ -40,7 +40,7 @@ import scipy.sparse.linalg as spla
 
 from .blocktri import BlockTriLU
 from .contracts import ConstrainedSystem, Corotating, LinearSolverFactory
-from .step_control import FixedStep, Halving, HalvingOptions, StepFailed
+from .step_control import Halving, HalvingOptions, StepFailed
 
 
 @nb.njit(cache=True, nogil=True)
@@ -537,5 +537,5 @@ def halving_control(error_tolerance: float | None = None, **options) -> Halving:
     return Halving(HalvingOptions(error_tolerance=error_tolerance, **options))
 
 
-__all__ = ["GeneralizedAlpha", "NewtonOptions", "Scales", "State", "Stats", "StepError", "StepFailed", "FixedStep",
+__all__ = ["GeneralizedAlpha", "NewtonOptions", "Scales", "State", "Stats", "StepError", "StepFailed",
            "Halving", "HalvingOptions", "halving_control", "parameters"]

@@ -31,22 +31,13 @@ Attempt = Callable[[_State, float], _State]
 LocalError = Callable[[_State, _State, float], float]
 
 
-class FixedStep:
-    """Every step at the nominal size; a failed step raises."""
-
-    level = 0
-    substeps = rejected = 0
-
-    def advance(self, attempt: Attempt, local_error: LocalError, s: _State, dt: float) -> _State:
-        return attempt(s, dt)
-
-
 @dataclass(frozen=True)
 class HalvingOptions:
     """``error_tolerance`` [m]: a substep whose local error estimate exceeds it is redone at half the
     size (None: only failed Newton iterations split steps); ``max_halvings``: the finest substep is
-    dt / 2**max_halvings; ``coarsen_after``: accepted substeps in a row before the step grows again;
-    ``distrust_time`` [s]: how long an estimate that halving did not halve is ignored."""
+    dt / 2**max_halvings (0: a fixed step whose failure raises); ``coarsen_after``: accepted substeps
+    in a row before the step grows again; ``distrust_time`` [s]: how long an estimate that halving did
+    not halve is ignored."""
 
     error_tolerance: float | None = None
     max_halvings: int = 5
