@@ -13,6 +13,8 @@ import typer
 
 from wilberviz.solver.pendulum.params import ParameterError, Parameters, load_parameters
 
+from .options import ConfigOpt, ElemOpt
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, rich_markup_mode=None,
                   help="Nonlinear director-beam simulation of the Wilberforce pendulum.")
 
@@ -71,9 +73,7 @@ def build_parameters(config: Path | None, eccentricity_mm: float | None, element
     return params
 
 
-ConfigOpt = typer.Option(None, "--config", help="TOML file overriding the paper's parameters (SI units).")
 EccOpt = typer.Option(None, "--eccentricity", help="Nut eccentricity e [mm] (default: the paper's inertia, 7.75).")
-ElemOpt = typer.Option(None, "--elements", help="Number of B-spline elements (default 128).")
 
 
 @app.command()

@@ -44,6 +44,8 @@ from pathlib import Path
 
 import typer
 
+from .options import ConfigOpt, ElemOpt
+
 RESULTS = "results.parquet"
 MAP = "map.png"
 DEFAULT_DT = 2.5e-3             # [s] the app's live step: studies are many runs
@@ -916,9 +918,8 @@ def study_command(
                                                            "(the paper's release)."),
     t_end: float | None = typer.Option(None, "--t-end", help="End time of each run in s (default 20)."),
     dt: float | None = typer.Option(None, "--dt", help="Time step in s (default 2.5e-3, the app's live step)."),
-    elements: int | None = typer.Option(None, "--elements", help="Number of B-spline elements (default 128)."),
-    config: Path | None = typer.Option(None, "--config",
-                                       help="TOML file overriding the paper's parameters (SI units)."),
+    elements: int | None = ElemOpt,
+    config: Path | None = ConfigOpt,
     spec: Path | None = typer.Option(None, "--spec", help="TOML grid over any key of the config and the run settings "
                                                           "(see wilberviz.study.load_spec)."),
     scheduler: str | None = typer.Option(None, "--scheduler",
