@@ -26,7 +26,8 @@ os.environ["WILBERVIZ_CACHE_DIR"] = "off"      # (before the workers start: they
 
 from _host import print_host_speed  # noqa: E402
 
-from wilberviz.study import ResultsTable, Spec, StudyProgress, dask_client, plan_study, run_study  # noqa: E402
+from wilberviz.engine import dask_client  # noqa: E402
+from wilberviz.study import ResultsTable, Spec, StudyProgress, plan_study, run_study  # noqa: E402
 
 
 def _warm():

@@ -13,7 +13,7 @@ import typer
 
 from wilberviz.solver.pendulum.params import ParameterError, Parameters, load_parameters
 
-from .options import ConfigOpt, ElemOpt
+from .options import ConfigOpt, ElemOpt, SchedulerOpt, WorkersOpt
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, rich_markup_mode=None,
                   help="Nonlinear director-beam simulation of the Wilberforce pendulum.")
@@ -341,18 +341,24 @@ def tune(
     elements: int | None = ElemOpt,
     config: Path | None = ConfigOpt,
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    scheduler: str | None = SchedulerOpt,
+    workers: int | None = WorkersOpt,
 ) -> None:
-    """Find the nut eccentricity for complete energy exchange (linear estimate, refined by FE runs)."""
+    """Find the nut eccentricity for complete energy exchange (linear estimate, refined by FE runs on
+    a dask cluster: by default a local one, a worker per core)."""
     params = build_parameters(config, None, elements)
     from wilberviz.solver.solvers.generalized_alpha import StepError
     from wilberviz.solver.solvers.statics import ConvergenceError
     from wilberviz.solver.studies.tune import tune_nuts
 
-    try:
-        res = tune_nuts(params, progress=lambda msg: typer.echo(msg, err=True))
-    except (ConvergenceError, StepError, ValueError) as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1) from None
+    from .engine import engine_map
+
+    with engine_map(scheduler, workers) as run_map:
+        try:
+            res = tune_nuts(params, progress=lambda msg: typer.echo(msg, err=True), run_map=run_map)
+        except (ConvergenceError, StepError, ValueError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
     if as_json:
         typer.echo(json.dumps(res.to_json(), indent=2))
         return
@@ -372,8 +378,11 @@ def sweep(
     out: Path = typer.Option(..., "--out", help="Directory for sweep.csv and sweep.png."),
     elements: int | None = ElemOpt,
     config: Path | None = ConfigOpt,
+    scheduler: str | None = SchedulerOpt,
+    workers: int | None = WorkersOpt,
 ) -> None:
-    """Bounce/twist normal frequencies against e: FE linearization and lumped model (the avoided crossing)."""
+    """Bounce/twist normal frequencies against e: FE linearization and lumped model (the avoided
+    crossing); the eccentricities computed on a dask cluster (by default a local one, a worker per core)."""
     params = build_parameters(config, None, elements)
     from .sweep import PLOTS, parse_range, write
 
@@ -391,11 +400,14 @@ def sweep(
     from wilberviz.solver.solvers.statics import ConvergenceError
     from wilberviz.solver.studies.modes import sweep as run_sweep
 
-    try:
-        rows = run_sweep(params, values,
-                         progress=lambda i, n: typer.echo(f"\r  {i}/{n} eccentricities", err=True, nl=i == n))
-    except ConvergenceError as exc:
-        fail(f"static equilibrium failed: {exc}")
+    from .engine import engine_map
+
+    with engine_map(scheduler, workers) as run_map:
+        try:
+            rows = run_sweep(params, values, run_map=run_map,
+                             progress=lambda i, n: typer.echo(f"\r  {i}/{n} eccentricities", err=True, nl=i == n))
+        except ConvergenceError as exc:
+            fail(f"static equilibrium failed: {exc}")
     marks = {"paper": 7.75}
     best = min(rows, key=lambda r: r["fe_upper_hz"] - r["fe_lower_hz"])
     marks["closest approach"] = best["eccentricity_mm"]

@@ -4,14 +4,11 @@
   ``--rho-inf`` each take a value, a comma list or ``START:STOP:STEP`` (the stop included, as in
   ``wilberviz sweep``); ``--spec SPEC.toml`` adds axes over any key of the TOML config
   (:func:`load_spec`). Every grid point is validated before anything runs.
-- **The engine** (:func:`dask_client`): by default a ``LocalCluster`` with one single-threaded worker
-  process per core (BLAS, OpenMP and numba pinned to one thread); ``--scheduler tcp://HOST:PORT``
-  submits to a running cluster instead (dask-jobqueue on Slurm, a Kubernetes deployment, ``dask
-  scheduler`` + ``dask worker`` by hand), whose workers must have this package installed. On the local
-  cluster a worker that dies is replaced by its nanny and its task retried once; a task whose workers
-  die twice is recorded as failed. Each run is one task, :func:`run_task`, which calls
-  :func:`wilberviz.solver.studies.measure.measure_run` and never raises: a failed run comes back as a
-  row with its ``error``.
+- **The engine** (:mod:`wilberviz.engine`, shared with ``tune`` and ``sweep``): by default a
+  ``LocalCluster`` with one single-threaded worker process per core; ``--scheduler tcp://HOST:PORT``
+  submits to a running cluster instead. A task whose workers die twice is recorded as failed. Each
+  run is one task, :func:`run_task`, which calls :func:`wilberviz.solver.studies.measure.measure_run`
+  and never raises: a failed run comes back as a row with its ``error``.
 - **The table** (:class:`ResultsTable`): ``DIR/results.parquet``, one row per run, written again
   (to a temporary file, then renamed over the old one) each time a run finishes, so that the file on
   disk is always a whole table, also after Ctrl-C or a crash. Each row is keyed by ``run_id``, a hash of
@@ -25,26 +22,32 @@
 from __future__ import annotations
 
 import hashlib
-import importlib.metadata
 import itertools
 import json
-import logging
 import math
 import os
-import signal
 import socket
 import sys
 import time
 import uuid
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
 import typer
 
-from .options import ConfigOpt, ElemOpt
+from .engine import (
+    EngineError,
+    SchedulerError,
+    check_options,
+    check_workers,
+    dask_client,
+    limit_threads,
+    one_line,
+    version,
+    where,
+)
+from .options import ConfigOpt, ElemOpt, SchedulerOpt, WorkersOpt
 
 RESULTS = "results.parquet"
 MAP = "map.png"
@@ -52,7 +55,6 @@ DEFAULT_DT = 2.5e-3             # [s] the app's live step: studies are many runs
 DEFAULT_DISPLACEMENT_MM = 30.0  # the lecture start
 STUDY_FPS = 100.0               # stored spring frames per simulated second, for the clearance
 MAX_RUNS = 20000
-CONNECT_TIMEOUT_S = 3.0
 
 #: the columns that say which run a row is (beside the spec's own keys, "section.key", SI units)
 PARAM_COLUMNS = ("eccentricity_mm", "displacement_mm", "twist_deg", "start", "rho_inf", "t_end_s", "dt_s", "elements")
@@ -65,8 +67,6 @@ class StudyError(ValueError):
     """Bad input or an engine that cannot be reached: one line, exit code 2."""
 
 
-class EngineError(RuntimeError):
-    """The local cluster did not start: one line, exit code 1."""
 
 
 # -- the grid -------------------------------------------------------------------------------------
@@ -328,26 +328,10 @@ def plan_study(config: Path | None, spec: Spec, eccentricity_mm: list[float] | N
 
 # -- one run on a worker --------------------------------------------------------------------------
 
-def _limit_threads() -> None:
-    """One BLAS/OpenMP thread in this worker (a cluster's workers may not have the local cluster's
-    environment): threadpoolctl where installed; numba's own threads are not used by the kernels."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return
-    threadpool_limits(1)
 
 
-def version() -> str:
-    try:
-        return importlib.metadata.version("wilberviz")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown"
 
 
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split()) or "(no message)"
-    return f"{type(exc).__name__}: {text}"[:500]
 
 
 def _worker_name() -> str:
@@ -364,7 +348,7 @@ def run_task(task: dict) -> dict:
     figures of :data:`wilberviz.solver.studies.measure.FIGURES`, :data:`META_COLUMNS`). Never raises:
     a failed run's row holds its error and whatever was measured up to it."""
     t0 = time.perf_counter()
-    _limit_threads()
+    limit_threads()
     from wilberviz.solver.studies.measure import FIGURES, measure_run
 
     row = dict(task["columns"])
@@ -376,9 +360,9 @@ def run_task(task: dict) -> dict:
         params = Parameters().with_values(**task["params"])
         figures, error = measure_run(params, RunSettings(**task["settings"]))
         row.update(figures)
-        row["error"] = None if error is None else _one_line(error)
+        row["error"] = None if error is None else one_line(error)
     except Exception as exc:             # noqa: BLE001 - a run's failure is a row, not a crash of the study
-        row["error"] = _one_line(exc)
+        row["error"] = one_line(exc)
         row["wall_s"] = time.perf_counter() - t0
     row.update(version=version(), host=socket.gethostname(), worker=_worker_name(),
                finished_at=datetime.now(UTC).isoformat(timespec="seconds"), run_id=task["run_id"],
@@ -418,7 +402,7 @@ class ResultsTable:
             try:
                 self.rows = pq.read_table(path).to_pylist()
             except Exception as exc:  # noqa: BLE001 - any unreadable file: say so in one line
-                raise StudyError(f"{path}: not a readable results table ({_one_line(exc)}); move it away") from None
+                raise StudyError(f"{path}: not a readable results table ({one_line(exc)}); move it away") from None
         self._index = {r.get("run_id"): i for i, r in enumerate(self.rows)}
 
     def done(self, retry_failed: bool = False) -> set[str]:
@@ -478,90 +462,6 @@ class ResultsTable:
         tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
         pq.write_table(table, tmp)
         os.replace(tmp, self.path)        # atomic: a reader sees the old table or the new one, whole
-
-
-# -- the engine -----------------------------------------------------------------------------------
-
-def _check_address(address: str) -> None:
-    proto, sep, rest = address.partition("://")
-    if not sep:
-        rest, proto = address, "tcp"
-    host, _, port = rest.rpartition(":")
-    if proto not in ("tcp", "tls", "ws", "wss", "inproc", "ucx") or not host or not port.isdigit() \
-            or not 0 < int(port) <= 65535:
-        raise StudyError(f"--scheduler {address!r}: expected tcp://HOST:PORT (the port in [1, 65535])")
-
-
-@contextmanager
-def dask_client(scheduler: str | None = None, workers: int | None = None,
-                dashboard_address: str | None = "127.0.0.1:8787") -> Iterator:
-    """A dask.distributed Client: on ``scheduler`` (StudyError within seconds if nothing answers
-    there), or on a new LocalCluster of ``workers`` (default: one per core) single-threaded worker
-    processes whose task is retried once when its worker dies; closed (the local cluster shut down)
-    on leaving."""
-    import dask
-    from distributed import Client, LocalCluster
-
-    logging.getLogger("distributed").setLevel(logging.ERROR)
-    cluster = None
-    if scheduler is not None:
-        _check_address(scheduler)
-        try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
-        except (OSError, TimeoutError) as exc:
-            why = "nothing accepted a connection" if "Timed out" in str(exc) else " ".join(str(exc).split())
-            raise StudyError(f"--scheduler {scheduler}: no dask scheduler answers there ({why} within "
-                             f"{CONNECT_TIMEOUT_S:g} s)") from None
-    else:
-        n = workers or os.cpu_count() or 1
-        one = "1"
-        with dask.config.set({"distributed.scheduler.allowed-failures": 1,     # a dead worker's task: one retry
-                              "distributed.admin.system-monitor.gil.enabled": False}):
-            try:
-                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                       dashboard_address=dashboard_address if _has_dashboard() else None,
-                                       silence_logs=logging.ERROR, preload=["wilberviz.study"],   # dask_setup
-                                       env={"OMP_NUM_THREADS": one, "OPENBLAS_NUM_THREADS": one,
-                                            "MKL_NUM_THREADS": one, "NUMBA_NUM_THREADS": one})
-            except (RuntimeError, OSError, TimeoutError) as exc:
-                raise EngineError(f"the local cluster of {n} workers did not start ({_one_line(exc)})") from None
-            client = Client(cluster)
-    try:
-        yield client
-    finally:
-        try:
-            client.close()
-        finally:
-            if cluster is not None:
-                cluster.close()
-
-
-def dask_setup(worker) -> None:
-    """The local cluster's workers preload this module, and dask calls this as each starts: Ctrl-C
-    in a terminal reaches the whole process group, and the study's own process handles it (cancels
-    what is left, shuts the cluster down), so the workers ignore it rather than die printing
-    tracebacks."""
-    try:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:                      # not the worker's main thread: leave it
-        pass
-
-
-def _has_dashboard() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("bokeh") is not None
-
-
-def check_workers(client) -> dict:
-    """{worker address: wilberviz version} of the cluster's workers (StudyError where a worker cannot
-    import wilberviz: the runs need it there)."""
-    try:
-        found = client.run(importlib.metadata.version, "wilberviz")
-    except importlib.metadata.PackageNotFoundError:
-        raise StudyError("the cluster's workers cannot import wilberviz: install it there "
-                         f"(pip install wilberviz=={version()})") from None
-    return found
 
 
 # -- progress -------------------------------------------------------------------------------------
@@ -669,7 +569,7 @@ def run_study(plan: StudyPlan, table: ResultsTable, client, retry_failed: bool =
                 except Exception as exc:     # noqa: BLE001 - KilledWorker (died twice), a lost task: a row
                     name = type(exc).__name__
                     row = error_row(run, f"{name}: the run's worker died twice (it was retried once)"
-                                    if name == "KilledWorker" else _one_line(exc))
+                                    if name == "KilledWorker" else one_line(exc))
                 fut.release()
                 table.add(row)
                 out.rows.append(row)
@@ -922,21 +822,14 @@ def study_command(
     config: Path | None = ConfigOpt,
     spec: Path | None = typer.Option(None, "--spec", help="TOML grid over any key of the config and the run settings "
                                                           "(see wilberviz.study.load_spec)."),
-    scheduler: str | None = typer.Option(None, "--scheduler",
-                                         help="tcp://HOST:PORT of a running dask scheduler "
-                                              "(default: a local cluster)."),
-    workers: int | None = typer.Option(None, "--workers", help="Workers of the local cluster (default: one per core)."),
+    scheduler: str | None = SchedulerOpt,
+    workers: int | None = WorkersOpt,
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Run again the runs whose row has an error."),
 ) -> None:
     """A grid of full FE runs on dask.distributed: DIR/results.parquet (resumable) and DIR/map.png."""
     t_cmd = time.perf_counter()
     try:
-        if workers is not None and scheduler is not None:
-            raise StudyError("--workers sizes the local cluster: not with --scheduler (the cluster has its own)")
-        if workers is not None and not 1 <= workers <= 512:
-            raise StudyError(f"--workers {workers} is out of range: must lie in [1, 512]")
-        if scheduler is not None:
-            _check_address(scheduler)
+        check_options(scheduler, workers)
         if out.exists() and not out.is_dir():
             raise StudyError(f"--out {out}: exists and is not a directory")
         the_spec = load_spec(spec) if spec is not None else Spec()
@@ -949,7 +842,7 @@ def study_command(
         table = ResultsTable(out / RESULTS)
         if out.is_dir() and not os.access(out, os.W_OK):
             raise StudyError(f"--out {out}: directory is not writable")
-    except StudyError as exc:
+    except (StudyError, SchedulerError) as exc:
         _fail(str(exc))
 
     def make_out() -> None:
@@ -976,16 +869,11 @@ def study_command(
         try:
             with dask_client(scheduler, workers) as client:
                 if scheduler is not None:
-                    try:
-                        check_workers(client)
-                    except StudyError as exc:
-                        _fail(str(exc))
+                    check_workers(client)
                 make_out()
                 n_workers = len(client.scheduler_info().get("workers", {}))
-                where = scheduler or f"a local cluster of {n_workers} single-threaded workers"
-                dash = client.dashboard_link if (scheduler or _has_dashboard()) else "(none: pip install bokeh)"
                 typer.echo(intro, err=True)
-                typer.echo(f"running on {where}; dashboard: {dash}", err=True)
+                typer.echo(where(client, scheduler), err=True)
                 bar = StudyProgress(len(todo), workers=n_workers, axes=tuple(plan.axes))
                 res = run_study(plan, table, client, retry_failed, bar)
                 bar.close()
@@ -993,7 +881,7 @@ def study_command(
                            + (f", {res.failed} failed (see the error column)" if res.failed else ""), err=True)
         except KeyboardInterrupt:
             interrupted = True
-        except StudyError as exc:
+        except SchedulerError as exc:
             _fail(str(exc))
         except EngineError as exc:
             typer.echo(f"error: {exc}", err=True)

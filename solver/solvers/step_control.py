@@ -18,9 +18,12 @@ class StepFailed(RuntimeError):
     """A time step failed: the message names t, the residual and the step size."""
 
     def __init__(self, t: float, residual: float, dt: float, reason: str):
-        self.t, self.residual, self.dt = t, residual, dt
+        self.t, self.residual, self.dt, self.reason = t, residual, dt, reason
         super().__init__(f"time step failed at t = {t:.6g} s (dt = {dt:.3g} s): {reason}, "
                          f"scaled residual {residual:.3g}")
+
+    def __reduce__(self):            # pickles whole: a run on another process raises it here
+        return type(self), (self.t, self.residual, self.dt, self.reason)
 
 
 class _State(Protocol):

@@ -15,6 +15,7 @@ the axis ("bounce-twist"), the bob's sideways motion and tilt ("swing"), or the 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +24,7 @@ import scipy.linalg as sla
 from ..pendulum.model import ALPHA, Pendulum, Z, tuning
 from ..solvers.statics import StaticState
 from .lumped import identify
+from .parallel import RunMap, serial
 
 
 @dataclass(frozen=True)
@@ -56,12 +58,19 @@ class Linearization:
         self.Zb = sla.null_space(self.G)           # (nq, nq - rank G), orthonormal columns
         self.Kr = self.Zb.T @ self.K @ self.Zb      # projected stiffness: the same for every bob inertia
 
-    def modes(self, count: int = 8, M: np.ndarray | None = None) -> list[Mode]:
-        """The ``count`` lowest modes, lowest first. ``M`` replaces the mass matrix (another bob on the
-        same equilibrium: the nuts change the inertia only, so K, G and Z stay)."""
+    @classmethod
+    def reduced(cls, model: Pendulum, eq: StaticState, Kr: np.ndarray, Zb: np.ndarray) -> Linearization:
+        """The modes' part of the linearization of ``model`` on the projection (Kr, Zb) of another model
+        at the same equilibrium: another bob on the same spring (the nuts change the inertia only, so
+        K, G and Z stay), with its own mass matrix."""
+        lin = cls.__new__(cls)
+        lin.model, lin.eq, lin.Kr, lin.Zb = model, eq, Kr, Zb
+        lin.M = model.system.M(0.0, eq.q).toarray()
+        return lin
+
+    def modes(self, count: int = 8) -> list[Mode]:
+        """The ``count`` lowest modes, lowest first."""
         Zb = self.Zb
-        if M is not None:
-            self.M = M
         Kr = self.Kr
         Mr = Zb.T @ self.M @ Zb
         n = Kr.shape[0]
@@ -104,25 +113,54 @@ def bounce_twist_pair(modes: list[Mode]) -> tuple[Mode, Mode]:
     return lo, hi
 
 
-def sweep(params, eccentricities, count: int = 6, progress=None) -> list[dict]:
+@dataclass(frozen=True)
+class SweepBase:
+    """What the bounce-twist frequencies of any nut position on one equilibrium need, and pickles
+    (a run map may send it to other processes, :mod:`.parallel`): the parameters, the equilibrium, its
+    tuning, the projected stiffness and the null-space basis of the constraints."""
+
+    params: object
+    eq: StaticState
+    tune: object
+    Kr: np.ndarray
+    Zb: np.ndarray
+    count: int = 6
+
+    def rows(self, eccentricities: Sequence[float]) -> list[dict]:
+        """One row of :func:`sweep` per eccentricity [m]."""
+        out = []
+        for e in eccentricities:
+            m_e = Pendulum(self.params.with_values(bob={"eccentricity": float(e)}))
+            lin = Linearization.reduced(m_e, self.eq, self.Kr, self.Zb)
+            lo, hi = bounce_twist_pair(lin.modes(self.count))
+            L = identify(m_e, self.tune)
+            fz, ft = L.uncoupled_frequencies
+            fl, fh = L.frequencies
+            out.append({"eccentricity_mm": float(e) * 1e3,
+                        "inertia_zz_kgm2": float(m_e.mass_properties.Theta[2, 2]),
+                        "fe_lower_hz": lo.frequency_hz, "fe_upper_hz": hi.frequency_hz,
+                        "lumped_lower_hz": fl, "lumped_upper_hz": fh,
+                        "lumped_uncoupled_bounce_hz": fz, "lumped_uncoupled_twist_hz": ft,
+                        "lumped_exchange_fraction": L.exchange_fraction})
+        return out
+
+
+def sweep(params, eccentricities, count: int = 6, progress=None, run_map: RunMap = serial) -> list[dict]:
     """Bounce-twist frequencies against e from the FE linearization and from the lumped model (one
-    equilibrium, one stiffness: only the bob's inertia changes with e)."""
+    equilibrium, one stiffness: only the bob's inertia changes with e). The eccentricities go to
+    ``run_map`` in chunks, about three per worker (one each on a single worker, for the progress);
+    ``progress(done, total)`` after each chunk."""
     model = Pendulum(params)
     eq = model.static_equilibrium()
     lin = Linearization(model, eq)
-    tune = tuning(model, eq)
-    rows = []
-    for i, e in enumerate(eccentricities):
-        m_e = Pendulum(model.params.with_values(bob={"eccentricity": float(e)}))
-        lo, hi = bounce_twist_pair(lin.modes(count, M=m_e.system.M(0.0, eq.q).toarray()))
-        L = identify(m_e, tune)
-        fz, ft = L.uncoupled_frequencies
-        fl, fh = L.frequencies
-        rows.append({"eccentricity_mm": float(e) * 1e3, "inertia_zz_kgm2": float(m_e.mass_properties.Theta[2, 2]),
-                     "fe_lower_hz": lo.frequency_hz, "fe_upper_hz": hi.frequency_hz,
-                     "lumped_lower_hz": fl, "lumped_upper_hz": fh,
-                     "lumped_uncoupled_bounce_hz": fz, "lumped_uncoupled_twist_hz": ft,
-                     "lumped_exchange_fraction": L.exchange_fraction})
+    base = SweepBase(model.params, eq, tuning(model, eq), lin.Kr, lin.Zb, count)
+    es = [float(e) for e in eccentricities]
+    n_chunks = len(es) if run_map.workers == 1 else min(len(es), 3 * run_map.workers)
+    chunks = [list(c) for c in np.array_split(np.array(es), n_chunks) if len(c)]
+    rows: list[dict] = []
+    for i in range(0, len(chunks), run_map.workers):       # a batch at a time: progress as they finish
+        for part in run_map(base.rows, chunks[i:i + run_map.workers]):
+            rows += part
         if progress:
-            progress(i + 1, len(eccentricities))
+            progress(len(rows), len(es))
     return rows

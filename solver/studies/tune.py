@@ -2,17 +2,20 @@
 
 :func:`tune_nuts`: a first estimate from the linearization (the e whose inertia equalizes the
 uncoupled frequencies of the lumped model identified from the FE model), refined on the FE model by
-a bounded one-dimensional search on e that maximizes the fraction of energy moved from bouncing into
-twisting in short runs released from the equilibrium pulled down a little.
+a one-dimensional search on e that maximizes the fraction of energy moved from bouncing into twisting
+in short runs released from the equilibrium pulled down a little. The search (:func:`batched_maximum`)
+evaluates several eccentricities at once, as many as the run map computes side by side
+(:mod:`.parallel`), and ends with the vertex of the parabola through the best run and its neighbours.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 from scipy.signal import find_peaks
 
 from ..pendulum.bob import eccentricity_for_inertia, mass_properties
@@ -21,6 +24,7 @@ from ..pendulum.params import Parameters
 from ..solvers.statics import StaticState
 from .analysis import twist_share, uncoupled_energies_of_motion
 from .lumped import LumpedModel, identify
+from .parallel import RunMap, serial
 from .simulation import Run, RunSettings, collect
 
 PAPER_INERTIA_ZZ = 1.247e-4       # [kg m^2] the paper's bob (e = 7.75 mm)
@@ -91,10 +95,65 @@ def linear_estimate(model: Pendulum, lumped: LumpedModel) -> float | None:
     return eccentricity_for_inertia(model.params.bob, I_bob)
 
 
-def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, xatol: float = 5e-5, max_runs: int = 8,
-              progress: Callable[[str], None] | None = None) -> TuneResult:
+def vertex(x0: float, f0: float, x1: float, f1: float, x2: float, f2: float) -> float:
+    """The x of the largest value of the parabola through (x0, f0), (x1, f1), (x2, f2) with
+    x0 < x1 < x2 and f1 >= f0, f2, kept within [x0, x2] (x1 where the three do not bend down).
+
+    >>> vertex(0.0, 0.0, 1.0, 1.0, 3.0, 1.0)
+    2.0
+    """
+    a, b = (x1 - x0) * (f1 - f2), (x1 - x2) * (f1 - f0)
+    den = a - b
+    if not den > 0:
+        return x1
+    x = x1 - 0.5 * ((x1 - x0) * a - (x1 - x2) * b) / den
+    return min(max(x, x0), x2)
+
+
+def batched_maximum(f_batch: Callable[[list[float]], Sequence[float]], lo: float, hi: float, points: int,
+                    spacing: float, max_rounds: int = 20) -> tuple[float, dict[float, float]]:
+    """The x in [lo, hi] where a smooth single-peaked f is largest, and {x: f(x)} of every evaluation.
+
+    Each round evaluates f at ``points`` equally spaced interior points of the bracket at once
+    (``f_batch(xs)``: one batch of side-by-side runs; a point evaluated before is not evaluated
+    again, which with an odd count is the best point, in the middle), then narrows the bracket to the
+    best point's nearest evaluated neighbours (the window's ends where it has none), so a round
+    shrinks it by 2 / (points + 1). Rounds go on until their points lie at most ``spacing`` apart; the answer is the
+    vertex of the parabola through the best point and its neighbours (:func:`vertex`), the best point
+    itself where it is the outermost one evaluated.
+
+    >>> x, seen = batched_maximum(lambda xs: [-(x - 0.3) ** 2 for x in xs], 0.0, 1.0, 4, 0.05)
+    >>> round(x, 12), len(seen)
+    (0.3, 12)
+    """
+    seen: dict[float, float] = {}
+    a, b = lo, hi
+    for _ in range(max_rounds):
+        h = (b - a) / (points + 1)
+        xs = [x for x in (a + h * i for i in range(1, points + 1)) if not _near(x, seen, 1e-9 * h)]
+        seen.update(zip(xs, (float(v) for v in f_batch(xs))))
+        best = max(seen, key=seen.get)
+        left = [x for x in seen if x < best]
+        right = [x for x in seen if x > best]
+        a, b = (max(left) if left else lo), (min(right) if right else hi)
+        if h <= spacing:
+            break
+    if not left or not right:
+        return best, seen
+    return vertex(a, seen[a], best, seen[best], b, seen[b]), seen
+
+
+def _near(x: float, seen, tol: float) -> bool:
+    return any(abs(x - y) <= tol for y in seen)
+
+
+def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, spacing: float = 2.5e-4,
+              progress: Callable[[str], None] | None = None, run_map: RunMap = serial) -> TuneResult:
     """Find the nut eccentricity of complete exchange (module docstring). ``window`` [m] bounds the
-    search around the linear estimate; ``xatol`` [m] is the search's tolerance on e."""
+    search on either side of the linear estimate; the search's last runs lie ``spacing`` [m] apart
+    or closer (:func:`batched_maximum`). Each round is one batch of ``run_map``: three runs on a
+    single worker; on more, a whole number of runs per worker and at least four, an even count, so
+    that no run of a round repeats the best one before it."""
     say = progress or (lambda msg: None)
     model = Pendulum(params)
     p = model.params
@@ -107,23 +166,25 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, xatol: f
     lo_e, hi_e = p.bob.eccentricity_range
     lo, hi = max(lo_e, e0 - window), min(hi_e, e0 + window)
     t_short = 0.65 * lumped.beat_period          # half a beat at tune, with margin
+    w = run_map.workers
+    points = 3 if w == 1 else w * math.ceil(4 / w)
     say(f"linear estimate e = {e0 * 1e3:.3f} mm; searching [{lo * 1e3:.2f}, {hi * 1e3:.2f}] mm "
-        f"with {t_short:.1f} s FE runs")
+        f"with {t_short:.1f} s FE runs, {points} at a time")
     runs: list[ExchangeRun] = []
 
-    def objective(e):
-        r = exchange_run(p, eq, float(e), lumped, t_short)
-        runs.append(r)
-        say(f"  e = {e * 1e3:.3f} mm: {100 * r.exchange_fraction:.2f} % of the energy moved into twisting")
-        return -r.exchange_fraction
+    def batch(es: list[float]) -> list[float]:
+        done = run_map(partial(exchange_run, p, eq, lumped=lumped, t_end=t_short), es)
+        for r in done:
+            say(f"  e = {r.eccentricity * 1e3:.3f} mm: {100 * r.exchange_fraction:.2f} % of the energy moved "
+                "into twisting")
+        runs.extend(done)
+        return [r.exchange_fraction for r in done]
 
-    res = minimize_scalar(objective, bounds=(lo, hi), method="bounded", options={"xatol": xatol, "maxiter": max_runs})
-    e_best = float(res.x)
+    e_best, _ = batched_maximum(batch, lo, hi, points, spacing)
     # the tuned run over a whole beat: beat period and exchange; and the paper's inertia beside it
-    t_long = 1.2 * lumped.beat_period
-    final = exchange_run(p, eq, e_best, lumped, t_long)
     e_paper = eccentricity_for_inertia(p.bob, PAPER_INERTIA_ZZ)
-    paper = exchange_run(p, eq, e_paper, lumped, t_long)
+    final, paper = run_map(partial(exchange_run, p, eq, lumped=lumped, t_end=1.2 * lumped.beat_period),
+                           [e_best, e_paper])
     runs += [final, paper]
     say(f"tuned e = {e_best * 1e3:.3f} mm: {100 * final.exchange_fraction:.2f} %; "
         f"paper inertia (e = {e_paper * 1e3:.2f} mm): {100 * paper.exchange_fraction:.2f} %")

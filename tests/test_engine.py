@@ -1,0 +1,110 @@
+"""The engine that ``tune``, ``sweep`` and ``study`` share (wilberviz/engine.py: dask.distributed as
+a run map) and the batched search that lets ``tune`` use it (wilberviz.solver.studies.tune)."""
+
+import math
+import pickle
+import socket
+import time
+
+import pytest
+from typer.testing import CliRunner
+
+from wilberviz.cli import app
+from wilberviz.engine import DaskMap, dask_client
+from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.solver.solvers.generalized_alpha import StepError
+from wilberviz.solver.solvers.step_control import StepFailed
+from wilberviz.solver.studies.modes import sweep
+from wilberviz.solver.studies.tune import batched_maximum
+
+
+def lorentzian(x0: float, w: float):
+    return lambda xs: [1.0 / (1.0 + ((x - x0) / w) ** 2) for x in xs]
+
+
+# -- quick: the search and the command line --------------------------------------------------------
+
+@pytest.mark.parametrize("peak", [0.123, 0.37, 0.5, 0.81])
+@pytest.mark.parametrize("points", [3, 4, 8])
+def test_batched_search_finds_a_peak_between_its_points(peak, points):
+    batches = []
+
+    def f(xs):
+        batches.append(len(xs))
+        return lorentzian(peak, 0.2)(xs)
+
+    h = 0.05
+    x, seen = batched_maximum(f, 0.0, 1.0, points, h)
+    # the three-point parabola misplaces the vertex of a peak of half-width w sampled at spacing h by
+    # O(h (h / w)^2): 3e-3 here, a sixteenth of the last spacing
+    assert abs(x - peak) < h * (h / 0.2) ** 2
+    assert batches[0] == points and len(seen) == sum(batches)             # no point evaluated twice
+    # an odd count meets the best point (a bracket's middle) once a round after the first
+    assert set(batches[1:]) <= {points - points % 2}
+    assert (1.0 / (points + 1)) * (2.0 / (points + 1)) ** (len(batches) - 1) <= h     # it stopped at the spacing
+
+
+def test_batched_search_at_the_window_edge_stays_inside():
+    x, _ = batched_maximum(lambda xs: list(xs), 0.0, 1.0, 4, 0.05)          # largest at the upper end
+    assert 1.0 - 0.05 <= x <= 1.0
+
+
+def test_a_step_failure_pickles_whole():
+    # a run on a worker raises it in the command's process
+    e = pickle.loads(pickle.dumps(StepFailed(1.25, 3e4, 2.5e-3, "Newton did not converge")))
+    assert isinstance(e, StepError) and (e.t, e.residual, e.dt) == (1.25, 3e4, 2.5e-3)
+    assert "t = 1.25 s" in str(e) and "Newton did not converge" in str(e)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:                 # a port where nothing listens
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("command", [["tune"], ["sweep", "--eccentricity", "5:6:1", "--out", "OUT"]])
+@pytest.mark.parametrize("engine, message", [
+    (["--workers", "0"], "--workers 0 is out of range: must lie in [1, 512]"),
+    (["--scheduler", "nowhere"], "--scheduler 'nowhere': expected tcp://HOST:PORT"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "--workers sizes the local cluster"),
+    (["--scheduler", "tcp://127.0.0.1:FREE"], "--scheduler tcp://127.0.0.1:FREE: no dask scheduler answers there"),
+])
+def test_engine_options_are_one_line_errors(tmp_path, command, engine, message):
+    port = str(_free_port())
+    args = [a.replace("OUT", str(tmp_path / "o")) for a in command] + [a.replace("FREE", port) for a in engine]
+    t0 = time.monotonic()
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message.replace("FREE", port) in lines[0], res.output
+    assert time.monotonic() - t0 < 30          # the connection gives up after 3 s (the statics come first in tune)
+
+
+# -- slow: the run map on a LocalCluster of two workers -------------------------------------------
+
+PARAMS = Parameters().with_values(discretization={"elements": 100})
+
+
+@pytest.fixture(scope="module")
+def cluster_map():
+    with dask_client(workers=2, dashboard_address=None) as client:
+        yield DaskMap(client)
+
+
+@pytest.mark.slow
+def test_sweep_on_the_cluster_is_the_sweep_here(cluster_map):
+    assert cluster_map.workers == 2
+    es = [0.006, 0.009, 0.012, 0.015, 0.018]
+    here, there = sweep(PARAMS, es), sweep(PARAMS, es, run_map=cluster_map)
+    assert [r["eccentricity_mm"] for r in there] == pytest.approx([e * 1e3 for e in es])   # in order
+    for a, b in zip(here, there):
+        # the same computation; only the BLAS threads differ (one on a worker), so rounding
+        assert b == pytest.approx(a, rel=1e-9)
+
+
+@pytest.mark.slow
+def test_a_task_that_fails_on_a_worker_raises_here(cluster_map):
+    assert cluster_map(math.sqrt, [4.0, 9.0]) == [2.0, 3.0]
+    with pytest.raises(ValueError, match="math domain error"):
+        cluster_map(math.sqrt, [4.0, -1.0])
+    assert cluster_map(abs, [-1, -2, -3]) == [1, 2, 3]         # and the map goes on serving

@@ -1,0 +1,210 @@
+"""The engine that runs the CLI's many FE computations: dask.distributed.
+
+``wilberviz study``, ``tune`` and ``sweep`` hand their independent runs to the same engine:
+
+- :func:`dask_client`: by default a ``LocalCluster`` with one single-threaded worker process per core
+  (BLAS, OpenMP and numba pinned to one thread); ``--scheduler tcp://HOST:PORT`` submits to a running
+  cluster instead (dask-jobqueue on Slurm, a Kubernetes deployment, ``dask scheduler`` + ``dask
+  worker`` by hand), whose workers must have this package installed. On the local cluster a worker
+  that dies is replaced by its nanny and its task retried once.
+- :class:`DaskMap`: the cluster as the ``run_map`` of :mod:`wilberviz.solver.studies.parallel` (what
+  :func:`~wilberviz.solver.studies.tune.tune_nuts` and :func:`~wilberviz.solver.studies.modes.sweep`
+  take), so that ``solver/`` knows no engine.
+- :func:`engine_map`: both for a command, with its one-line errors and the line saying where the runs go.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import logging
+import os
+import signal
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+
+import typer
+
+CONNECT_TIMEOUT_S = 3.0
+
+
+class SchedulerError(ValueError):
+    """A bad ``--scheduler`` or ``--workers``, or nothing answering there: one line, exit code 2."""
+
+
+class EngineError(RuntimeError):
+    """The local cluster did not start: one line, exit code 1."""
+
+
+def one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or "(no message)"
+    return f"{type(exc).__name__}: {text}"[:500]
+
+
+def version() -> str:
+    try:
+        return importlib.metadata.version("wilberviz")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def limit_threads() -> None:
+    """One BLAS/OpenMP thread in this worker (a cluster's workers may not have the local cluster's
+    environment): threadpoolctl where installed; numba's own threads are not used by the kernels."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return
+    threadpool_limits(1)
+
+
+def check_options(scheduler: str | None, workers: int | None) -> None:
+    """SchedulerError for ``--workers`` with ``--scheduler``, out of range, or an address that is not one."""
+    if workers is not None and scheduler is not None:
+        raise SchedulerError("--workers sizes the local cluster: not with --scheduler (the cluster has its own)")
+    if workers is not None and not 1 <= workers <= 512:
+        raise SchedulerError(f"--workers {workers} is out of range: must lie in [1, 512]")
+    if scheduler is not None:
+        _check_address(scheduler)
+
+
+def _check_address(address: str) -> None:
+    proto, sep, rest = address.partition("://")
+    if not sep:
+        rest, proto = address, "tcp"
+    host, _, port = rest.rpartition(":")
+    if proto not in ("tcp", "tls", "ws", "wss", "inproc", "ucx") or not host or not port.isdigit() \
+            or not 0 < int(port) <= 65535:
+        raise SchedulerError(f"--scheduler {address!r}: expected tcp://HOST:PORT (the port in [1, 65535])")
+
+
+@contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None,
+                dashboard_address: str | None = "127.0.0.1:8787") -> Iterator:
+    """A dask.distributed Client: on ``scheduler`` (SchedulerError within seconds if nothing answers
+    there), or on a new LocalCluster of ``workers`` (default: one per core) single-threaded worker
+    processes whose task is retried once when its worker dies; closed (the local cluster shut down)
+    on leaving."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    cluster = None
+    if scheduler is not None:
+        _check_address(scheduler)
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError) as exc:
+            why = "nothing accepted a connection" if "Timed out" in str(exc) else " ".join(str(exc).split())
+            raise SchedulerError(f"--scheduler {scheduler}: no dask scheduler answers there ({why} within "
+                                 f"{CONNECT_TIMEOUT_S:g} s)") from None
+    else:
+        n = workers or os.cpu_count() or 1
+        one = "1"
+        with dask.config.set({"distributed.scheduler.allowed-failures": 1,     # a dead worker's task: one retry
+                              "distributed.admin.system-monitor.gil.enabled": False}):
+            try:
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       dashboard_address=dashboard_address if has_dashboard() else None,
+                                       silence_logs=logging.ERROR, preload=["wilberviz.engine"],  # dask_setup
+                                       env={"OMP_NUM_THREADS": one, "OPENBLAS_NUM_THREADS": one,
+                                            "MKL_NUM_THREADS": one, "NUMBA_NUM_THREADS": one})
+            except (RuntimeError, OSError, TimeoutError) as exc:
+                raise EngineError(f"the local cluster of {n} workers did not start ({one_line(exc)})") from None
+            client = Client(cluster)
+    try:
+        yield client
+    finally:
+        try:
+            client.close()
+        finally:
+            if cluster is not None:
+                cluster.close()
+
+
+def dask_setup(worker) -> None:
+    """The local cluster's workers preload this module, and dask calls this as each starts: Ctrl-C
+    in a terminal reaches the whole process group, and the command's own process handles it (cancels
+    what is left, shuts the cluster down), so the workers ignore it rather than die printing
+    tracebacks."""
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:                      # not the worker's main thread: leave it
+        pass
+
+
+def has_dashboard() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("bokeh") is not None
+
+
+def check_workers(client) -> dict:
+    """{worker address: wilberviz version} of the cluster's workers (SchedulerError where a worker
+    cannot import wilberviz: the runs need it there)."""
+    try:
+        found = client.run(importlib.metadata.version, "wilberviz")
+    except importlib.metadata.PackageNotFoundError:
+        raise SchedulerError("the cluster's workers cannot import wilberviz: install it there "
+                             f"(pip install wilberviz=={version()})") from None
+    return found
+
+
+def worker_count(client) -> int:
+    """The threads the cluster's workers run tasks on (one per worker on the local cluster)."""
+    return max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values()))
+
+
+def where(client, scheduler: str | None) -> str:
+    """'running on ...; dashboard: ...': the line a command prints before its runs."""
+    n = len(client.scheduler_info().get("workers", {}))
+    place = scheduler or f"a local cluster of {n} single-threaded workers"
+    dash = client.dashboard_link if (scheduler or has_dashboard()) else "(none: pip install bokeh)"
+    return f"running on {place}; dashboard: {dash}"
+
+
+def _call(fn: Callable, item):
+    """``fn(item)`` on a worker, with one BLAS thread."""
+    limit_threads()
+    return fn(item)
+
+
+class DaskMap:
+    """A Dask client as a ``run_map``: ``map(fn, items)`` runs one task per item on the cluster and
+    returns the results in order (a task's exception is raised here; Ctrl-C cancels the tasks). ``fn``
+    goes to every worker once (scattered), however much data it holds, not once per task."""
+
+    def __init__(self, client):
+        self.client = client
+        self.workers = worker_count(client)
+
+    def __call__(self, fn: Callable, items: Sequence) -> list:
+        items = list(items)
+        [shared] = self.client.scatter([fn], broadcast=True, hash=False)
+        futures = self.client.map(_call, [shared] * len(items), items, pure=False)
+        try:
+            return self.client.gather(futures)
+        except BaseException:
+            self.client.cancel(futures)
+            raise
+        finally:
+            shared.release()
+
+
+@contextmanager
+def engine_map(scheduler: str | None, workers: int | None) -> Iterator[DaskMap]:
+    """The run map of a command's ``--scheduler``/``--workers``: a one-line error and exit code 2 for
+    bad options or an unreachable scheduler, exit code 1 if the local cluster does not start; prints
+    where the runs go."""
+    try:
+        check_options(scheduler, workers)
+        with dask_client(scheduler, workers) as client:
+            if scheduler is not None:
+                check_workers(client)
+            typer.echo(where(client, scheduler), err=True)
+            yield DaskMap(client)
+    except SchedulerError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    except EngineError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from None
