@@ -19,14 +19,17 @@ _AXIS_ROT = {0: trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]),
 COLORS = {"cylinder": (176, 180, 188), "screw": (120, 120, 128), "nut": (212, 160, 40), "stripe": (220, 40, 40)}
 
 
-def bob_parts(bob: Bob, sections: int = 48, stripe: bool = True) -> list[tuple[str, trimesh.Trimesh]]:
-    """(kind, mesh) for the cylinder, screws and nuts (and a painted stripe that shows the twist)."""
+def bob_parts(bob: Bob, sections: int = 48, stripe: bool = True,
+              small_sections: int | None = None) -> list[tuple[str, trimesh.Trimesh]]:
+    """(kind, mesh) for the cylinder, screws and nuts (and a painted stripe that shows the twist), the
+    cylinder with ``sections`` sides, the screws and nuts with ``small_sections`` (default the same)."""
     out = []
     for s in solids(bob):
+        n = sections if s.kind == "cylinder" or small_sections is None else small_sections
         if s.r_in > 0:
-            m = trimesh.creation.annulus(r_min=s.r_in, r_max=s.r_out, height=s.length, sections=sections)
+            m = trimesh.creation.annulus(r_min=s.r_in, r_max=s.r_out, height=s.length, sections=n)
         else:
-            m = trimesh.creation.cylinder(radius=s.r_out, height=s.length, sections=sections)
+            m = trimesh.creation.cylinder(radius=s.r_out, height=s.length, sections=n)
         m.apply_transform(_AXIS_ROT[s.axis])
         m.apply_translation(s.centre)
         out.append((s.kind, m))
