@@ -1,9 +1,12 @@
 """The GUI of ``wilberviz serve``: every handle in the order the panel shows it, and the callbacks.
 
-``server.gui`` is shared, so every browser tab sees the same controls. A slider change is collected
-by :class:`Debounce` and restarts the run once the slider has rested for ``DEBOUNCE`` seconds (the
-player applies it); a value typed beyond a slider's range is clamped with a message. The callbacks only
-set values or call the app's :class:`Actions`: the readouts and plots are written by
+``server.gui`` is shared, so every browser tab sees the same controls. Each number of the panel is a
+:class:`NumberField`: a text box the server reads (what was typed, ``1e-3`` included) above a slider to
+drag. A value beyond its range is clamped with a message naming the parameter and the range, text that
+is no number is replaced by the model's value with a message, and a disabled field takes no input.
+A change is collected by :class:`Debounce` and restarts the run once the control has rested (longer
+for a client that sends its updates slowly, so that one drag is one restart; the player applies it).
+The callbacks only set values or call the app's :class:`Actions`: the readouts and plots are written by
 :mod:`wilberviz.readouts` from finished frames.
 """
 
@@ -25,7 +28,14 @@ from .scene import DETAIL, Scene
 
 START_LABELS = {"pull down from equilibrium": "equilibrium", "release from unloaded spring (paper)": "unloaded"}
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
-DEBOUNCE = 0.25             # [s] a slider restarts the run once it has rested this long
+DEBOUNCE = 0.5              # [s] a control restarts the run once it has rested this long (at least)
+MAX_REST = 2.0              # [s] ... and at most this long, however slowly its client sends
+REST_PER_GAP = 3.0          # a drag has settled after this many of its client's longest update intervals
+TEXT_REST = 0.8             # [s] a typed number is read once its box has rested this long
+# viser 1.1.1's slider draws a number box of its own that drops an exponent ("1e9" becomes 19), keeps a
+# blank box blank, rounds to the slider's step and stays editable when the slider is disabled: it is
+# hidden, and each slider has a text box above it that the server reads (NumberField)
+HIDE_SLIDER_BOXES = "<style>.mantine-Slider-root + .mantine-NumberInput-root { display: none !important; }</style>"
 
 
 class Actions(Protocol):
@@ -42,17 +52,33 @@ class Actions(Protocol):
 
 
 class Debounce:
-    """Control changes (keyword arguments of :meth:`Actions.restart`) collected until they rest."""
+    """Control changes (keyword arguments of :meth:`Actions.restart`) collected until they rest.
 
-    def __init__(self, wait: float = DEBOUNCE):
-        self.wait = wait
+    They rest once no change has come for ``wait`` seconds, or for ``REST_PER_GAP`` times the longest
+    interval between consecutive updates of the client that sent them (at most ``max_wait``): a slow
+    client's drag arrives as updates a few tenths of a second apart, and is still one restart."""
+
+    def __init__(self, wait: float = DEBOUNCE, max_wait: float = MAX_REST):
+        self.wait, self.max_wait = wait, max_wait
         self._lock = threading.Lock()
         self._since = 0.0
+        self._rest = wait
         self._changes: dict | None = None
+        self._last: dict = {}           # client id -> time of its last update
+        self._gap: dict = {}            # client id -> its longest recent interval between updates [s]
 
-    def add(self, **changes) -> None:
+    def add(self, client=None, **changes) -> None:
+        """Collect ``changes`` from ``client`` (an id; None for the server's own changes)."""
+        now = time.monotonic()
         with self._lock:
-            self._since = time.monotonic()
+            prev = self._last.get(client)
+            if prev is not None and now - prev < self.max_wait:
+                # updates this close belong to one drag: remember how slowly this client sends them
+                self._gap[client] = max(now - prev, 0.7 * self._gap.get(client, 0.0))
+            self._last[client] = now
+            rest = min(max(self.wait, REST_PER_GAP * self._gap.get(client, 0.0)), self.max_wait)
+            self._rest = max(rest, self._rest) if self._changes is not None else rest
+            self._since = now
             self._changes = {**(self._changes or {}), **changes}
 
     def cancel(self) -> None:
@@ -60,17 +86,153 @@ class Debounce:
             self._changes = None
 
     def due(self) -> dict | None:
-        """The collected changes once they have rested ``wait`` seconds (then forgotten), else None."""
+        """The collected changes once they have rested (then forgotten), else None."""
         with self._lock:
-            if self._changes is None or time.monotonic() - self._since < self.wait:
+            if self._changes is None or time.monotonic() - self._since < self._rest:
                 return None
             changes, self._changes = self._changes, None
             return changes
 
 
+def _client_id(event) -> int | None:
+    return getattr(event, "client_id", None)
+
+
+def format_number(v: float, digits: int = 4) -> str:
+    """``v`` with up to ``digits`` decimals, trailing zeros dropped (3.258312 -> '3.2583', 30.0 -> '30').
+
+    >>> format_number(3.258312), format_number(30.0), format_number(-0.00001), format_number(-34.5)
+    ('3.2583', '30', '0', '-34.5')
+    """
+    text = f"{v:.{digits}f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+class NumberField:
+    """One number of the panel in its display unit (mm, deg): a text box labelled ``label`` that the
+    server reads, and a slider under it to drag. ``value`` is the model's value; ``on_change(value,
+    client)`` is called for a new one (not for :meth:`show`). Typed text is read once the box has
+    rested ``TEXT_REST`` seconds: a number beyond ``rng`` is clamped and ``notify`` says so with the
+    parameter ``name`` and its range, text that is no number is replaced by the model's value (with a
+    message). While ``disabled``, neither control takes input (a stale tab's update is undone)."""
+
+    def __init__(self, gui, label: str, name: str, unit: str, rng: tuple[float, float], step: float,
+                 initial: float, notify, on_change, hint: str | None = None, digits: int = 4):
+        self.name, self.unit, self.range, self.digits = name, unit, rng, digits
+        self.notify, self.on_change = notify, on_change
+        self.value = float(initial)
+        self._lock = threading.RLock()
+        self._timer: threading.Timer | None = None
+        self._disabled = False
+        self._slider_digits = max(1, -math.floor(math.log10(step)))     # step 1 -> 0.1, 0.05 -> 0.01
+        self._text_echo = format_number(self.value, digits)
+        self.text = gui.add_text(label, initial_value=self._text_echo,
+                                 hint=(hint + " " if hint else "") + f"Type a number in {unit} (e.g. 12.5 or 1e-3): "
+                                 f"[{rng[0]:g}, {rng[1]:g}] {unit}")
+        self.slider = gui.add_slider("", min=rng[0], max=rng[1], step=step, initial_value=self._slider_value(initial))
+        self._slider_echo = self.slider.value
+        self.slider.on_update(self._slid)
+        self.text.on_update(self._typed)
+
+    def _slider_value(self, v: float) -> float:
+        lo, hi = self.range
+        return min(max(round(v, self._slider_digits), lo), hi)
+
+    # -- showing a value -------------------------------------------------------------------------
+    def _push(self, v: float, slider: bool = True) -> None:
+        """Show the model's value ``v`` in the text box (and on the slider) without a change of its own."""
+        self._text_echo = format_number(v, self.digits)
+        self.text.value = self._text_echo
+        if slider:
+            self._slider_echo = self._slider_value(v)
+            self.slider.value = self._slider_echo
+
+    def show(self, v: float) -> None:
+        """Set the model's value to ``v`` (chosen elsewhere: a launched mode, the tuning), no callback."""
+        with self._lock:
+            self._cancel_timer()
+            self.value = float(v)
+            self._push(self.value)
+
+    @property
+    def disabled(self) -> bool:
+        return self._disabled
+
+    @disabled.setter
+    def disabled(self, on: bool) -> None:
+        with self._lock:
+            self._disabled = bool(on)
+            self.slider.disabled = self.text.disabled = self._disabled
+            if self._disabled:
+                self._cancel_timer()
+                self._push(self.value)
+
+    # -- input -----------------------------------------------------------------------------------
+    def _slid(self, event) -> None:
+        with self._lock:
+            v = float(self.slider.value)
+            if v == self._slider_echo:
+                return                                   # our own assignment coming back
+            if self._disabled:
+                self._push(self.value)
+                return
+            self._slider_echo = v
+            self._apply(v, _client_id(event), event)
+
+    def _typed(self, event) -> None:
+        with self._lock:
+            if self.text.value == self._text_echo:
+                return
+            if self._disabled:
+                self._push(self.value, slider=False)
+                return
+            self._cancel_timer()
+            self._timer = threading.Timer(TEXT_REST, self._read_text, args=(event,))
+            self._timer.daemon = True
+            self._timer.start()
+
+    def _cancel_timer(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+    def _read_text(self, event) -> None:
+        with self._lock:
+            self._timer = None
+            text = self.text.value
+            if text == self._text_echo or self._disabled:
+                return
+            try:
+                v = float(text.strip().replace(",", "."))
+            except ValueError:
+                v = math.nan
+            if math.isnan(v):
+                self.notify("Not a number", f"{self.name}: {text.strip()!r} is not a number; kept "
+                            f"{format_number(self.value, self.digits)} {self.unit}", error=True,
+                            client=getattr(event, "client", None))
+                self._push(self.value, slider=False)
+                return
+            self._apply(v, _client_id(event), event)
+
+    def _apply(self, v: float, client, event) -> None:
+        lo, hi = self.range
+        c = min(max(v, lo), hi)
+        if c != v:
+            self.notify("Out of range", f"{self.name} = {v:g} {self.unit} must lie in [{lo:g}, {hi:g}] {self.unit}: "
+                        f"set to {c:g} {self.unit}", error=True, client=getattr(event, "client", None))
+        slider_moved = self._slider_echo != self._slider_value(c)
+        self.value = c
+        self._push(c, slider=slider_moved)
+        self.on_change(c, client)
+
+
 def _plot(gui, title: str, x_label: str, series: tuple, aspect: float = 2.0):
-    """A uPlot of ``series`` against x, both axes auto-scaled, empty at first."""
-    return gui.add_uplot(data=(np.zeros(0),) * (len(series) + 1), title=title, aspect=aspect,
+    """A uPlot of ``series`` against x, both axes auto-scaled, one point at the origin until data come.
+
+    Never zero points: viser 1.1.1's plot keeps its x range relative to the data's extent, and from an
+    empty first data set (extent +-inf) that range becomes NaN for good; the tab then draws axes only,
+    with no x ticks, until it is reloaded."""
+    return gui.add_uplot(data=(np.zeros(1),) * (len(series) + 1), title=title, aspect=aspect,
                          series=(vu.Series(label=x_label),) + series,
                          scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
 
@@ -89,6 +251,7 @@ class Controls:
         self.disp_range = (DISPLACEMENT_RANGE[0] * 1e3, DISPLACEMENT_RANGE[1] * 1e3)        # [mm]
         self.twist_range = (math.degrees(TWIST_RANGE[0]), math.degrees(TWIST_RANGE[1]))    # [deg]
 
+        gui.add_html(HIDE_SLIDER_BOXES)
         self.gui_readout = gui.add_markdown("Preparing the static equilibrium...")
         self.plot_motion = _plot(gui, "displacement [mm] and twist [deg]", "t [s]", (
             vu.Series(label="displacement [mm]", stroke="#1f77b4", width=2),
@@ -99,16 +262,21 @@ class Controls:
             vu.Series(label="bounce kinetic", stroke="#8fb8e8", width=1),
             vu.Series(label="twist kinetic", stroke="#f0a0a0", width=1),
             vu.Series(label="potential (strain + gravity)", stroke="#9a9a9a", width=1)))
+        notify = actions.notify
         with gui.add_folder("Pendulum"):
-            self.gui_e = gui.add_slider("Nut eccentricity [mm]", min=self.e_range[0], max=self.e_range[1], step=0.05,
-                                        initial_value=round(params.bob.eccentricity * 1e3, 2),
-                                        hint="Distance of each nut's centre from the cylinder's mantle")
+            self.e_field = NumberField(
+                gui, "Nut eccentricity [mm]", "nut eccentricity", "mm", self.e_range, 0.05,
+                params.bob.eccentricity * 1e3, notify,
+                lambda v, client: self.pending.add(client, eccentricity=v * 1e-3),
+                hint="Distance of each nut's centre from the cylinder's mantle.")
             self.gui_start = gui.add_dropdown("Start", tuple(START_LABELS), initial_value="pull down from equilibrium")
-            self.gui_disp = gui.add_slider("Pull down [mm]", min=self.disp_range[0], max=self.disp_range[1],
-                                           step=1.0, initial_value=live.displacement * 1e3)
-            self.gui_twist = gui.add_slider("Initial twist [deg]", min=self.twist_range[0], max=self.twist_range[1],
-                                            step=1.0, initial_value=0.0)
-            self.gui_tune = gui.add_button("Tune nuts", disabled=True, hint="Set e so that bouncing and twisting "
+            self.disp_field = NumberField(
+                gui, "Pull down [mm]", "pull down", "mm", self.disp_range, 1.0, live.displacement * 1e3,
+                notify, lambda v, client: self.pending.add(client, displacement=v * 1e-3))
+            self.twist_field = NumberField(
+                gui, "Initial twist [deg]", "initial twist", "deg", self.twist_range, 1.0, math.degrees(live.twist),
+                notify, lambda v, client: self.pending.add(client, twist=math.radians(v)))
+        self.gui_tune = gui.add_button("Tune nuts", disabled=True, hint="Set e so that bouncing and twisting "
                                            "have equal frequencies (computing the tuning...)")
         with gui.add_folder("Playback"):
             self.gui_play = gui.add_button("Pause")
@@ -139,36 +307,27 @@ class Controls:
                                                             mime_type=".csv,.txt,.zip")
             self.gui_measure_clear = gui.add_button("Clear measurement", disabled=True)
         with gui.add_folder("View", expand_by_default=False):
-            self.gui_thickness = gui.add_slider("Wire thickness (projector)", min=1.0, max=6.0, step=0.5,
-                                                initial_value=scene.thickness)
+            self.thickness_field = NumberField(
+                gui, "Wire thickness (projector) [x]", "wire thickness", "x", (1.0, 6.0), 0.5, scene.thickness,
+                notify, lambda v, client: scene.set_thickness(v), hint="The drawn wire's radius over the true one.")
             self.gui_detail = gui.add_dropdown("Spring detail", tuple(DETAIL), initial_value=scene.detail)
             self.gui_stripe = gui.add_checkbox("Twist marker (stripe)", scene.stripe)
         with gui.add_folder("Record", expand_by_default=False):
             self.gui_record = gui.add_checkbox("Record to .rrd", False)
             self.gui_record_info = gui.add_markdown("Writes the run being shown to a Rerun file.")
+        # the sliders by their old names (tests, benchmarks); their text boxes are the fields' ``text``
+        self.gui_e, self.gui_disp, self.gui_twist = self.e_field.slider, self.disp_field.slider, self.twist_field.slider
+        self.gui_thickness = self.thickness_field.slider
         self._connect()
 
     def _connect(self) -> None:
         pending, session, scene, actions = self.pending, self.session, self.scene, self.actions
 
-        @self.gui_e.on_update
-        def _(event) -> None:
-            pending.add(eccentricity=self.clamped(self.gui_e, self.e_range, "nut eccentricity", "mm", event) * 1e-3)
-
-        @self.gui_disp.on_update
-        def _(event) -> None:
-            pending.add(displacement=self.clamped(self.gui_disp, self.disp_range, "pull down", "mm", event) * 1e-3)
-
-        @self.gui_twist.on_update
-        def _(event) -> None:
-            deg = self.clamped(self.gui_twist, self.twist_range, "initial twist", "deg", event)
-            pending.add(twist=math.radians(deg))
-
         @self.gui_start.on_update
         def _(event) -> None:
             start = START_LABELS[self.gui_start.value]
-            pending.add(start=start)
-            self.gui_disp.disabled = self.gui_twist.disabled = start == "unloaded"
+            pending.add(_client_id(event), start=start)
+            self.disp_field.disabled = self.twist_field.disabled = start == "unloaded"
 
         self.gui_tune.on_click(lambda event: actions.tune_nuts())
         self.gui_mode_lo.on_click(lambda event: actions.launch_mode(0))
@@ -185,7 +344,6 @@ class Controls:
             actions.restart()
 
         self.gui_speed.on_update(lambda event: session.set_rate(float(self.gui_speed.value.rstrip("x"))))
-        self.gui_thickness.on_update(lambda event: scene.set_thickness(self.gui_thickness.value))
         self.gui_detail.on_update(lambda event: scene.set_detail(self.gui_detail.value))
         self.gui_stripe.on_update(lambda event: scene.set_stripe(self.gui_stripe.value))
 
@@ -203,21 +361,12 @@ class Controls:
             else:
                 actions.stop_recording()
 
-    def clamped(self, handle, rng: tuple[float, float], name: str, unit: str, event=None) -> float:
-        """The handle's value, clamped to ``rng`` with a visible message if it was outside."""
-        v = float(handle.value)
-        lo, hi = rng
-        if not (lo <= v <= hi) or not math.isfinite(v):
-            c = min(max(v, lo), hi) if math.isfinite(v) else lo
-            self.actions.notify("Out of range", f"{name} = {v:g} {unit} must lie in [{lo:g}, {hi:g}] {unit}: "
-                                f"set to {c:g} {unit}", error=True, client=getattr(event, "client", None))
-            handle.value = c
-            return c
-        return v
-
     def show_start(self, start: str, displacement: float, twist: float) -> None:
         """Set the Pendulum folder to a start chosen elsewhere (a launched mode), without a restart of
-        its own: the caller restarts. ``displacement`` [m], ``twist`` [rad]."""
+        its own: the caller restarts. ``displacement`` [m], ``twist`` [rad]; the boxes show them to
+        0.0001 mm and deg, the sliders to their tenth."""
+        self.pending.cancel()
         self.gui_start.value = next(label for label, s in START_LABELS.items() if s == start)
-        self.gui_disp.value, self.gui_twist.value = round(displacement * 1e3, 1), round(math.degrees(twist), 1)
+        self.disp_field.show(displacement * 1e3)
+        self.twist_field.show(math.degrees(twist))
         self.pending.cancel()

@@ -145,8 +145,8 @@ class App:
         if tune is None or tune.eccentricity is None:
             self.notify("Tuning", "no nut position gives the tuning inertia", error=True)
             return None
-        self.controls.gui_e.value = round(tune.eccentricity * 1e3, 2)
         self.controls.pending.cancel()
+        self.controls.e_field.show(tune.eccentricity * 1e3)
         return self.restart(eccentricity=tune.eccentricity)
 
     def launch_mode(self, which: int, amplitude: float = 0.02, max_twist: float = 0.6) -> int | None:
