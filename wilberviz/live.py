@@ -36,6 +36,7 @@ LIVE_DT = 2.5e-3           # [s] see benchmarks/live.py: the bob's path stays wi
 DISPLACEMENT_RANGE = (-0.06, 0.12)     # [m] pulled down (+) or pushed up (-) from the equilibrium
 TWIST_RANGE = (-math.pi, math.pi)      # [rad]
 RATES = (0.25, 4.0)
+RATE_WINDOW = 3.0          # [s] of wall time over which the playing speed achieved is measured
 AHEAD = 60.0               # [s] of simulated time buffered at most (~0.8 MB per second at 128 elements):
                            # while the lecturer pauses, the solver banks up to a minute of real-time playback
 
@@ -221,6 +222,7 @@ class LiveSession:
         self.t = 0.0                 # playback clock [s of simulated time]
         self.waiting = False         # True while the clock waits for the worker
         self.generation = 0
+        self._played: deque[tuple[float, float]] = deque()     # (wall dt, simulated dt) of recent advances
         self._lock = threading.Lock()
         self._retired: list[Worker] = []     # stopped workers that may still finish a static solve
         self.worker = self._spawn()
@@ -242,6 +244,7 @@ class LiveSession:
             self.params, self.live = params, live
             self.generation += 1
             self.t = 0.0
+            self._played.clear()
             self.worker = self._spawn()
             return self.generation
 
@@ -265,6 +268,7 @@ class LiveSession:
         with self._lock:
             w, gen = self.worker, self.generation
             if self.playing:
+                t0 = self.t
                 target = self.t + wall_dt * self.rate
                 newest = w.newest_time()
                 if newest is None:
@@ -273,8 +277,24 @@ class LiveSession:
                 else:
                     self.waiting = newest < target
                     self.t = min(target, newest)
+                if w.status != "preparing":
+                    self._played.append((wall_dt, self.t - t0))
+                    wall = sum(a for a, _ in self._played)
+                    while self._played and wall - self._played[0][0] >= RATE_WINDOW:
+                        wall -= self._played.popleft()[0]
+            else:
+                self._played.clear()
             frames = w.take(self.t)
         return gen, frames
+
+    def achieved_rate(self) -> float | None:
+        """The playing speed achieved over the last ``RATE_WINDOW`` seconds of playing (simulated
+        seconds per wall second; below :attr:`rate` while the solver cannot keep up), or None before a
+        second of it (paused, preparing, just restarted)."""
+        with self._lock:
+            wall = sum(a for a, _ in self._played)
+            sim = sum(b for _, b in self._played)
+        return sim / wall if wall >= 1.0 else None
 
     def buffered(self) -> float:
         """Simulated seconds computed beyond the playback clock."""

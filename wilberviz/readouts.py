@@ -74,15 +74,7 @@ class Readouts:
         I_zz = w.model.mass_properties.Theta[2, 2] if w.model is not None else None
         tune = s.statics.cached_tuning(s.params)
         lines = []
-        if w.status == "preparing":
-            lines.append("**Preparing** the run (static equilibrium)...")
-        elif w.status == "failed":
-            lines.append(f"**Stopped:** {w.error}")
-        elif s.waiting:
-            lines.append(f"*computing ahead: {w.realtime_factor:.2f}x real time (pause to bank up to "
-                         f"{s.ahead:.0f} s of full-speed playback)*")
-        elif w.status == "running":
-            lines.append(f"*{s.buffered():.1f} s computed ahead*")
+        lines.append(self.status(w))
         if frame is not None and w.status != "preparing":
             lines.append(f"t = {frame.t:6.2f} s &nbsp; displacement = {(frame.bob[Z] - w.z_eq) * 1e3:+7.1f} mm &nbsp; "
                          f"twist = {math.degrees(frame.bob[ALPHA] - w.alpha_eq):+7.1f} deg")
@@ -118,6 +110,29 @@ class Readouts:
         if L is not None and initial is not None:
             z_l, th_l = L.simulate(t, z0=initial[0], theta0=initial[1])
             c.plot_lumped.data = (t, z_mm, z_l * 1e3, twist_deg, np.degrees(th_l))
+
+    def status(self, w: Worker) -> str:
+        """The status line of worker ``w``: preparing, stopped, paused (with the time banked meanwhile), or
+        the playing speed achieved beside the one asked and how much is computed ahead."""
+        s = self.session
+        ahead = s.buffered()
+        if w.status == "preparing":
+            return "**Preparing** the run (static equilibrium)..."
+        if w.status == "failed":
+            return f"**Stopped:** {w.error}"
+        if not s.playing:
+            return (f"**Paused:** {ahead:.1f} s computed ahead (the solver banks up to {s.ahead:.0f} s of playback "
+                    f"while paused)")
+        if w.status == "finished" and ahead == 0.0:
+            return f"*the run ended at t = {s.t:.1f} s; press Restart*"
+        achieved = s.achieved_rate()
+        if achieved is None:
+            return f"*playing at {s.rate:g}x; {ahead:.1f} s computed ahead*"
+        line = f"*playing at {achieved:.2f}x"
+        if achieved < 0.95 * s.rate:
+            line += (f" of {s.rate:g}x asked: the solver computes {w.realtime_factor:.2f}x real time "
+                     f"(pause to bank up to {s.ahead:.0f} s)")
+        return line + f"; {ahead:.1f} s computed ahead*"
 
     def _plot(self, motion: tuple, energy: tuple, overlaid: bool) -> None:
         """Write the live plots; with a measurement their series carry its dashed curves (the series and
