@@ -35,13 +35,14 @@ def free_port() -> int:
 
 
 class Server:
-    """`wilberviz serve` as a child process; its stdout lines are collected by a thread."""
+    """`wilberviz serve` as a child process (``args``: more of its options); its stdout lines are
+    collected by a thread."""
 
-    def __init__(self, port: int):
+    def __init__(self, port: int, *args: str):
         self.lines: list[str] = []
         exe = Path(sys.executable).with_name("wilberviz")
         cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "wilberviz.cli"]
-        self.proc = subprocess.Popen(cmd + ["serve", "--port", str(port)],
+        self.proc = subprocess.Popen(cmd + ["serve", "--port", str(port), *args],
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
                                      start_new_session=True)
         threading.Thread(target=self._read, daemon=True).start()
@@ -73,6 +74,14 @@ class Server:
             return -9
 
 
+def chromium_context(playwright, profile: Path, **kw):
+    """Debian's headless chromium (playwright's own browsers are never installed)."""
+    chromium = shutil.which("chromium")
+    assert chromium, "Debian's chromium is not installed (.ci/run installs it: apt-get install chromium)"
+    return playwright.chromium.launch_persistent_context(str(profile), executable_path=chromium, headless=True,
+                                                         args=CHROMIUM_ARGS, **kw)
+
+
 def readout(page) -> tuple[float, float, float]:
     text = page.get_by_text("displacement =").first.inner_text()
     m = READOUT.search(" ".join(text.split()))
@@ -82,17 +91,13 @@ def readout(page) -> tuple[float, float, float]:
 
 def test_serve_in_a_browser():
     sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
-    chromium = shutil.which("chromium")
-    assert chromium, "Debian's chromium is not installed (.ci/run installs it: apt-get install chromium)"
     port = free_port()
     server = Server(port)
     try:
         server.wait_for(rf"serving at http://127\.0\.0\.1:{port}", 120)
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         with sync_playwright() as p:
-            ctx = p.chromium.launch_persistent_context(str(ARTIFACTS / "chromium-profile"), executable_path=chromium,
-                                                       headless=True, args=CHROMIUM_ARGS,
-                                                       viewport={"width": 1400, "height": 900})
+            ctx = chromium_context(p, ARTIFACTS / "chromium-profile", viewport={"width": 1400, "height": 900})
             try:
                 page = ctx.new_page()
                 page.goto(f"http://127.0.0.1:{port}")

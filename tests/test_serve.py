@@ -1,6 +1,7 @@
 """The live pipeline of `wilberviz serve` without a browser: the worker, the playback clock, restarts,
 failures and the server's lifetime (the server's own handles, no websocket)."""
 
+import re
 import socket
 import subprocess
 import time
@@ -9,6 +10,7 @@ import urllib.request
 import numpy as np
 import pytest
 
+from wilberviz.controls import DEBOUNCE, TEXT_REST, Debounce, format_number
 from wilberviz.live import LiveError, LiveSession, LiveSettings, Statics
 from wilberviz.record import rerun_executable
 from wilberviz.serve import App, PortBusy
@@ -214,9 +216,101 @@ def test_mode_buttons_launch_along_the_lumped_mode_shapes(statics):
             assert abs(live.displacement - 0.02) < 1e-12 or abs(abs(live.twist) - 0.6) < 1e-12, "not the largest start"
             assert abs(live.twist / -live.displacement - phi[1] / phi[0]) < 1e-9 * abs(phi[1] / phi[0])
             assert app.gui_disp.value == round(live.displacement * 1e3, 1)
+            # the boxes show the start to 0.0001 mm and deg, not rounded to the sliders' steps
+            assert app.disp_field.text.value == format_number(live.displacement * 1e3)
+            assert float(app.twist_field.text.value) == pytest.approx(np.degrees(live.twist), abs=6e-5)
         # the avoided crossing: upper branch above the lower one everywhere, the current e named
         es, lo, hi = app.plot_crossing.data[0], app.plot_crossing.data[1], app.plot_crossing.data[2]
         assert len(es) > 50 and np.all(hi > lo) and np.all(np.isfinite(lo))
         assert f"e = {PARAMS.bob.eccentricity * 1e3:.2f} mm, {L.frequencies[0]:.4f} and" in app.gui_crossing_now.content
+    finally:
+        app.stop()
+
+
+def test_one_slow_drag_is_one_restart():
+    # a slow client's drag: nine updates 0.3 s apart (longer than the shortest rest); one restart, with
+    # the last value, once the drag has settled
+    pending = Debounce()
+    due = []
+
+    def poll(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            if (c := pending.due()) is not None:
+                due.append((time.monotonic(), c))
+            time.sleep(0.01)
+
+    for i in range(9):
+        pending.add(client=1, eccentricity=0.010 + i * 1e-4)
+        poll(0.3)
+    last = time.monotonic() - 0.3
+    poll(3.0)
+    assert len(due) == 1, f"{len(due)} restarts for one drag: {due}"
+    assert due[0][1] == {"eccentricity": 0.010 + 8 * 1e-4}
+    assert due[0][0] - last >= 0.8, "restarted before the drag had settled"
+    # a single click of a fast client restarts after the shortest rest
+    pending = Debounce()
+    pending.add(client=2, displacement=0.02)
+    t0 = time.monotonic()
+    while (c := pending.due()) is None and time.monotonic() - t0 < 3:
+        time.sleep(0.01)
+    assert c == {"displacement": 0.02} and DEBOUNCE <= time.monotonic() - t0 < DEBOUNCE + 0.3
+
+
+def wait_until(condition, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert condition(), what
+
+
+def test_typed_numbers_are_read_clamped_or_restored_and_disabled_fields_take_no_input(statics):
+    said = []
+    app = App(PARAMS, port=0, log=said.append, statics=statics)
+    try:
+        f = app.twist_field
+        f.text.value = "1e9"                        # what the browser sends: the text as typed
+        assert f.value == 0.0, "read before the box had rested"
+        wait_until(lambda: f.text.value == "180", TEXT_REST + 3, f"1e9 shows {f.text.value!r}")
+        assert f.value == 180.0 and app.gui_twist.value == 180.0
+        assert any("initial twist = 1e+09 deg must lie in [-180, 180] deg: set to 180 deg" in m for m in said), said
+        d = app.disp_field
+        d.text.value = "abc"
+        wait_until(lambda: d.text.value == "30", TEXT_REST + 3, f"'abc' leaves {d.text.value!r}")
+        assert d.value == 30.0 and any("pull down: 'abc' is not a number; kept 30 mm" in m for m in said), said
+        d.text.value = "12.5"
+        wait_until(lambda: d.value == 12.5, TEXT_REST + 3, "12.5 typed was not read")
+        assert app.gui_disp.value == 12.5
+        wait_until(lambda: app.session.live.displacement == 0.0125, 10, "12.5 mm did not restart the run")
+        # the paper's start: both fields disabled, and an update from a stale tab is undone
+        app.gui_start.value = "release from unloaded spring (paper)"
+        assert d.slider.disabled and d.text.disabled and f.slider.disabled and f.text.disabled
+        app.gui_disp.value = 50.0
+        d.text.value = "70"
+        assert app.gui_disp.value == 12.5 and d.text.value == "12.5" and d.value == 12.5
+    finally:
+        app.stop()
+
+
+def test_the_status_line_tells_the_speed_achieved_and_the_time_banked_while_paused(statics):
+    app = App(PARAMS, port=0, log=lambda msg: None, statics=statics)
+    try:
+        wait_until(lambda: len(app.shown) > 10, 60, "no frames")
+        app.gui_speed.value = "4x"                  # more than the solver computes on this machine
+        time.sleep(4.0)
+        t0, w0 = app.session.t, time.monotonic()
+        time.sleep(2.0)
+        measured = (app.session.t - t0) / (time.monotonic() - w0)
+        time.sleep(0.3)
+        m = re.search(r"playing at ([\d.]+)x of 4x asked: the solver computes ([\d.]+)x real time",
+                      app.gui_readout.content)
+        assert m, app.gui_readout.content
+        achieved = float(m.group(1))
+        assert achieved < 3.8 and 0.6 * measured <= achieved <= 1.5 * measured + 0.05, (achieved, measured)
+        app.session.playing = False                 # what the Pause button does
+        time.sleep(2.5)
+        m = re.search(r"\*\*Paused:\*\* ([\d.]+) s computed ahead", app.gui_readout.content)
+        assert m, app.gui_readout.content
+        assert float(m.group(1)) == pytest.approx(app.session.buffered(), abs=1.0) and float(m.group(1)) > 0.3
     finally:
         app.stop()
