@@ -361,6 +361,12 @@ class Controls:
             else:
                 actions.stop_recording()
 
+    def stop(self) -> None:
+        """Forget typed text not read yet (the server is stopping)."""
+        for f in (self.e_field, self.disp_field, self.twist_field, self.thickness_field):
+            with f._lock:
+                f._cancel_timer()
+
     def show_start(self, start: str, displacement: float, twist: float) -> None:
         """Set the Pendulum folder to a start chosen elsewhere (a launched mode), without a restart of
         its own: the caller restarts. ``displacement`` [m], ``twist`` [rad]; the boxes show them to

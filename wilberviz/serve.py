@@ -233,6 +233,7 @@ class App:
     def stop(self) -> None:
         """Stop the player, the worker, any recording and the server (its port is free afterwards)."""
         self.player.stop(5.0)
+        self.controls.stop()
         self._tuning_thread.join(30.0)
         self.session.stop()
         self.stop_recording(quiet=True)
