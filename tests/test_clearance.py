@@ -1,13 +1,23 @@
 """The coil clearance (wilberviz.solver.studies.clearance) against the closed form of the uniform helix."""
 
+import csv
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
 from wilberviz.solver.discretization.bspline import Mesh
-from wilberviz.solver.studies.clearance import helix_clearance, polyline_clearance, spring_clearance
+from wilberviz.solver.pendulum.model import Pendulum
+from wilberviz.solver.studies.clearance import (
+    coil_clearance,
+    helix_clearance,
+    polyline_clearance,
+    spring_clearance,
+)
+from wilberviz.solver.studies.simulation import Run, RunSettings, collect
 
 
 def helix(radius, pitch, coils, per_coil):
@@ -39,16 +49,63 @@ def test_polyline_of_the_helix(per_coil):
     assert (j - i) / per_coil == pytest.approx(1.0, abs=2 / per_coil)     # the nearest pair: one coil apart
 
 
-def test_half_a_coil_is_the_least_separation():
-    # a straight wire: nothing lies nearer than the separation itself (resolved to one segment)
+def test_a_straight_wire_never_meets_itself():
+    # pairs half a coil apart along a straight wire lie on one line: the wire running on, not an approach
     s = np.linspace(0.0, 1.0, 201)
-    d, _ = polyline_clearance(np.c_[2 * s, 0 * s, 0 * s], s, 0.1)
-    assert d[0] == pytest.approx(0.2, abs=2 * 2 / 200)
-    assert d[0] >= 0.2 - 1e-12
+    d, pair = polyline_clearance(np.c_[2 * s, 0 * s, 0 * s], s, 0.1)
+    assert d[0] == math.inf and tuple(pair[0]) == (-1, -1)
     # many frames at once: a helix opening up frame by frame
     frames = np.stack([helix(0.016, c, 10, 48) for c in (0.001, 0.005, 0.015)])
     d, _ = polyline_clearance(frames, np.linspace(0.0, 1.0, frames.shape[1]), 0.05)
     assert d == pytest.approx([helix_clearance(0.016, c) for c in (0.001, 0.005, 0.015)], rel=1e-4)
+
+
+def test_the_models_spring_unloaded_and_stretched_straight(paper_card):
+    _, model, _ = paper_card
+    p = model.params.spring
+    q0 = model.beam_coordinates(model.system.q0)
+    straight = q0.copy()
+    straight[:, :3] = 0.0
+    straight[:, 2] = np.linspace(-2.0, 0.0, len(q0))          # the wire's length pulled out along the axis
+    gap = coil_clearance(model, np.stack([q0, straight])).distance - p.wire_diameter
+    # the unloaded helix: pitch minus wire diameter (0: the paper's coils touch) within 1 um, the
+    # closed form's pitch * (1 - cos(helix angle)) = 0.05 um and the helix fit's 27 um error largely
+    # alike on neighbouring coils
+    assert gap[0] == pytest.approx(p.pitch - p.wire_diameter, abs=1e-6)
+    assert gap[1] == math.inf
+
+
+def test_simulate_writes_the_clearance_of_its_frames(tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "wilberviz.cli", "simulate", "--out", str(out), "--t-end", "0.1",
+                        "--dt", "2.5e-3", "--start", "equilibrium", "--displacement", "20", "--fps", "50"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    npz = np.load(out.with_suffix(".npz"))
+    model = Pendulum()
+    want = coil_clearance(model, npz["spring_frames"]).distance - model.params.spring.wire_diameter
+    assert npz["clearance"] == pytest.approx(want, abs=1e-12) and len(want) == 6
+    # pulled 20 mm below the equilibrium: the coils about (296.8 + 20) / 20 mm further apart than unloaded
+    assert np.all((12e-3 < want) & (want < 17e-3))
+    with open(out.with_suffix(".csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 41
+    col = [row["clearance"] for row in rows]
+    assert [float(c) for c in col[::8]] == pytest.approx(want, rel=1e-6) and set(col) - set(col[::8]) == {""}
+
+
+@pytest.mark.slow
+def test_the_paper_run_passes_its_coils_through_each_other():
+    # the model has no contact: after the release the wire's centrelines come within a fraction of the
+    # wire diameter of each other (at t = 7.7 s of the paper's run: 8 s of it, about 40 s); over the first
+    # second, once the release has opened the coils, it stays clear
+    model = Pendulum()
+    traj, err = collect(Run(model, RunSettings(t_end=8.0, dt=5e-4, fps=60)))
+    assert err is None
+    gap = traj.add_clearance(model)
+    t = traj.t[traj.frame_steps]
+    assert gap[(t > 0.05) & (t < 1.0)].min() > 0
+    assert gap.min() < -0.5e-3 and 7.0 < t[np.argmin(gap)] < 8.0
 
 
 @pytest.mark.parametrize("pitch", [0.001, 0.0158])

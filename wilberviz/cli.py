@@ -178,12 +178,20 @@ def simulated(params, st, label: str, sink=None):
 
 def run_to_files(params, st, stem: Path, label: str = "simulating"):
     """Simulate with a progress bar and write STEM.csv and STEM.npz (also after Ctrl-C or a failed step)."""
+    import numpy as np
+
     done = simulated(params, st, label)
     traj = done.trajectory
+    gap = traj.add_clearance(done.model)
     traj.write_csv(stem.with_suffix(".csv"))
     traj.write_npz(stem.with_suffix(".npz"))
     typer.echo(f"wrote {stem.with_suffix('.csv')} and {stem.with_suffix('.npz')} "
                f"({len(traj.steps)} steps, {len(traj.frame_steps)} frames, {traj.wall_seconds:.1f} s wall)", err=True)
+    if len(gap) and gap.min() < 0:
+        f = int(np.argmin(gap))
+        typer.echo(f"note: the coils touch or pass through each other (the model has no contact): least clearance "
+                   f"{gap[f] * 1e3:.3f} mm at t = {traj.t[traj.frame_steps[f]]:.3f} s, "
+                   f"{int(np.sum(gap < 0))} of {len(gap)} frames below zero", err=True)
     end_of_run(traj, done.error, "the files hold")
     return done
 

@@ -43,6 +43,14 @@ def _summary(traj, run, card, I_zz: float) -> dict:
     return s.to_json()
 
 
+def _clearance(model, traj) -> dict:
+    """The least clearance between the coils over the run's frames, when, and how often below zero."""
+    gap = traj.add_clearance(model)
+    f = int(np.argmin(gap))
+    return dict(clearance_min_mm=float(gap[f] * 1e3), clearance_t_s=float(traj.t[traj.frame_steps[f]]),
+                frames_below_zero=int(np.sum(gap < 0)), frames=len(gap))
+
+
 def reproduce_fig3(params: Parameters, st: RunSettings, out: Path) -> dict:
     """Both runs, fig3.csv, fig3.png and summary.json in ``out``; the summary is returned. Run inside
     :func:`wilberviz.progress.ctrl_c_between_steps` to let Ctrl-C stop it between time steps."""
@@ -57,13 +65,19 @@ def reproduce_fig3(params: Parameters, st: RunSettings, out: Path) -> dict:
         model, run, traj = _run(p, st, f"{name} run (e = {p.bob.eccentricity * 1e3:.3f} mm)")
         I_zz = mass_properties(p.bob).Theta[2, 2]
         results[name] = dict(traj=traj, summary=_summary(traj, run, card, I_zz), I_zz=I_zz,
-                             e_mm=p.bob.eccentricity * 1e3, wall_s=traj.wall_seconds, stats=traj.stats)
+                             e_mm=p.bob.eccentricity * 1e3, wall_s=traj.wall_seconds, stats=traj.stats,
+                             clearance=_clearance(model, traj))
+        c = results[name]["clearance"]
+        if c["clearance_min_mm"] < 0:
+            print(f"{name} run: the coils touch or pass through each other (the model has no contact): least clearance "
+                  f"{c['clearance_min_mm']:.3f} mm at t = {c['clearance_t_s']:.3f} s; "
+                  f"{c['frames_below_zero']} of {c['frames']} frames below zero", file=sys.stderr)
     _write_csv(results, out / "fig3.csv")
     _plot(results, out / "fig3.png")
     summary = {
         "model": {k: v for k, v in card.to_json().items()},
         "runs": {name: dict(eccentricity_mm=r["e_mm"], inertia_zz_kgm2=r["I_zz"], wall_seconds=r["wall_s"],
-                            solver=r["stats"], **r["summary"]) for name, r in results.items()},
+                            solver=r["stats"], **r["summary"], **r["clearance"]) for name, r in results.items()},
         "settings": dict(t_end=st.t_end, dt=st.dt, rho_inf=st.rho_inf, start=st.start),
         "definitions": {
             "deflection": "bob centre-of-mass height minus its unloaded height [m]",
@@ -71,6 +85,9 @@ def reproduce_fig3(params: Parameters, st: RunSettings, out: Path) -> dict:
             "phase_shift_pi": "lag of the twisting envelope's maxima behind the bouncing envelope's, over the "
                               "exchange period, in units of pi (0.5 = the paper's pi/2)",
             "energy_fraction_to_twist": "max over t of E_twist / (E_bounce + E_twist), uncoupled oscillator energies",
+            "clearance_min_mm": "least centreline distance of wire points half a coil or more apart, less the wire "
+                                "diameter, over the stored frames (negative: the wire, which has no contact, "
+                                "passes through itself), at clearance_t_s",
         },
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))

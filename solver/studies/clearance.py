@@ -27,8 +27,12 @@ the bob's weight each coil opens by the static stretch over the coil count (abou
 smallest distance between two of its segments whose parameter ranges lie at least the given
 separation apart (segment to segment, so two locally parallel stretches of wire are measured square
 to each other however their samples fall; the chords cut the coil's arc, which moves both stretches
-alike). The compiled kernel sweeps the segments in the order of their heights and skips a pair
-whose midpoints' distance, less the two half lengths, cannot beat the best so far.
+alike) and approach each other *across*: the line between their closest points makes more than 60
+degrees with both (square to both at a smooth closest approach). A wire that runs on - a straight
+one, or the half coil across the axis of a helix pulled nearly straight - is not an approach: where
+no pair approaches, the clearance is infinite. The compiled kernel sweeps the segments in the
+order of their heights and skips a pair whose midpoints' distance, less the two half lengths, cannot
+beat the best so far.
 """
 
 from __future__ import annotations
@@ -55,8 +59,9 @@ def helix_clearance(radius: float, pitch: float) -> float:
 
 @nb.njit(cache=True, inline="always")
 def _segment_distance(P, i, Q, j):
-    """Distance between segments P[i]-P[i+1] and Q[j]-Q[j+1] (closest points of two segments,
-    Ericson, Real-Time Collision Detection, 5.1.9)."""
+    """(distance, across) of segments P[i]-P[i+1] and Q[j]-Q[j+1] (closest points of two segments,
+    Ericson, Real-Time Collision Detection, 5.1.9); ``across``: the line between the closest points
+    makes more than 60 degrees with both segments."""
     d1x, d1y, d1z = P[i + 1, 0] - P[i, 0], P[i + 1, 1] - P[i, 1], P[i + 1, 2] - P[i, 2]
     d2x, d2y, d2z = Q[j + 1, 0] - Q[j, 0], Q[j + 1, 1] - Q[j, 1], Q[j + 1, 2] - Q[j, 2]
     rx, ry, rz = P[i, 0] - Q[j, 0], P[i, 1] - Q[j, 1], P[i, 2] - Q[j, 2]
@@ -88,13 +93,20 @@ def _segment_distance(P, i, Q, j):
     x = rx + d1x * s - d2x * t
     y = ry + d1y * s - d2y * t
     z = rz + d1z * s - d2z * t
-    return math.sqrt(x * x + y * y + z * z)
+    d2 = x * x + y * y + z * z
+    # an approach of two stretches of wire: the line between the closest points crosses both at more
+    # than 60 degrees (at a smooth curve pair's closest approach it is square to both)
+    w1, w2 = x * d1x + y * d1y + z * d1z, x * d2x + y * d2y + z * d2z
+    across = w1 * w1 <= 0.25 * d2 * a and w2 * w2 <= 0.25 * d2 * e
+    return math.sqrt(d2), across
 
 
 @nb.njit(cache=True, nogil=True)
 def _polyline_clearance(points, first):
     """Per frame f of ``points`` (F, N, 3): the least distance between segments i < j with
-    j >= first[i] (segment k joins points k and k + 1), and the pair (i, j) where it is.
+    j >= first[i] (segment k joins points k and k + 1) that approach each other across (the line
+    between their closest points steeper than 60 degrees to both: not the wire running on), and the
+    pair (i, j) where it is.
 
     Sweep and prune along z: with the segments in the order of their midpoints' heights, the scan
     from segment i stops at the first segment whose midpoint lies higher than the best distance so
@@ -128,8 +140,8 @@ def _polyline_clearance(points, first):
                 dx, dy, dz = mid[j, 0] - mid[i, 0], mid[j, 1] - mid[i, 1], mid[j, 2] - mid[i, 2]
                 if dx * dx + dy * dy + dz * dz >= reach * reach:
                     continue
-                d = _segment_distance(P, lo, P, hi)
-                if d < best:
+                d, across = _segment_distance(P, lo, P, hi)
+                if across and d < best:
                     best, bi, bj = d, lo, hi
         dist[f] = best
         pair[f, 0], pair[f, 1] = bi, bj
@@ -140,12 +152,17 @@ def polyline_clearance(points: np.ndarray, s: np.ndarray, separation: float) -> 
     """The clearance of polylines: ``points`` (N, 3) or (F, N, 3) sampled at the increasing parameters
     ``s`` (N,); pairs of segments count when their parameter ranges lie ``separation`` or more apart.
 
-    Returns (distance (F,), segment pairs (F, 2)); a distance is inf where no pair is that far apart.
+    Only pairs that approach each other across count (:func:`_polyline_clearance`), so that a
+    stretch of wire does not meet its own continuation: a distance is inf where no pair does.
 
     >>> s = np.linspace(0.0, 1.0, 11)
-    >>> d, _ = polyline_clearance(np.c_[s, 0 * s, 0 * s], s, 0.25)     # a straight wire: the separation
+    >>> d, _ = polyline_clearance(np.c_[s, 0 * s, 0 * s], s, 0.25)     # a straight wire: no approach
+    >>> float(d[0])
+    inf
+    >>> hairpin = np.r_[np.c_[s, 0 * s, 0 * s], np.c_[s[::-1], 0 * s + 0.1, 0 * s]]   # back 0.1 beside
+    >>> d, _ = polyline_clearance(hairpin, np.linspace(0.0, 2.0, 22), 0.25)
     >>> round(float(d[0]), 12)
-    0.3
+    0.1
     """
     P = np.ascontiguousarray(points, dtype=float)
     P = P[None] if P.ndim == 2 else P
@@ -192,3 +209,12 @@ def spring_clearance(knots: np.ndarray, degree: int, control_points: np.ndarray,
     mid = 0.5 * (xi[:-1] + xi[1:])
     where = np.where(p >= 0, mid[np.clip(p, 0, None)], np.nan)
     return Clearance(d, where)
+
+
+def coil_clearance(model, spring_frames: np.ndarray, per_coil: int = 48) -> Clearance:
+    """:func:`spring_clearance` of the spring of ``model`` (a
+    :class:`~wilberviz.solver.pendulum.model.Pendulum`) in the frames ``spring_frames`` (F, nbasis, 12).
+    Its ``distance`` less the wire diameter is the clearance proper: negative where the wire passes
+    through itself."""
+    return spring_clearance(model.mesh.knots, model.mesh.degree, spring_frames, model.params.spring.coils,
+                            per_coil=per_coil)

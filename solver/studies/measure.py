@@ -28,7 +28,7 @@ from ..pendulum.params import Parameters
 from ..solvers.generalized_alpha import StepError
 from ..solvers.statics import ConvergenceError, StaticState
 from .analysis import beat_summary, fit_two_modes
-from .clearance import spring_clearance
+from .clearance import coil_clearance
 from .lumped import identify
 from .simulation import Run, RunSettings, SimulationError, collect, pulled_down
 
@@ -113,8 +113,7 @@ def measure_run(params: Parameters, settings: RunSettings, stop: Callable[[], bo
                substeps=int(st["substeps"]), rejected=int(st["rejected"]), run_s=traj.wall_seconds)
 
     if len(traj.frame_steps):
-        cl = spring_clearance(model.mesh.knots, model.mesh.degree, traj.spring_frames, p.spring.coils,
-                              per_coil=clearance_per_coil)
+        cl = coil_clearance(model, traj.spring_frames, per_coil=clearance_per_coil)
         f, d, xa, xb = cl.smallest()
         out.update(clearance_min_mm=1e3 * d, clearance_t_s=float(traj.t[traj.frame_steps[f]]),
                    clearance_xi_a=xa, clearance_xi_b=xb, coils_touch=bool(d < p.spring.wire_diameter))

@@ -8,6 +8,7 @@ constraint residual; per frame: the spring's control points).
 
 from __future__ import annotations
 
+import io
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -19,6 +20,7 @@ from ..pendulum.model import Pendulum, Z
 from ..pendulum.params import Bounds
 from ..solvers.generalized_alpha import GeneralizedAlpha, Scales, State, StepError, halving_control
 from ..solvers.statics import ConvergenceError
+from .clearance import coil_clearance
 
 START_MODES = ("unloaded", "equilibrium")
 ENERGY_KEYS = ("E_kin_trans", "E_kin_rot", "E_kin_spring", "E_strain", "E_grav", "E_total")
@@ -112,22 +114,50 @@ class Trajectory:
     z_equilibrium: float
     wall_seconds: float = 0.0
     stats: dict = field(default_factory=dict)
+    clearance: np.ndarray | None = None   # (frames,) [m] between the coils less the wire diameter: add_clearance
 
     def column(self, name: str) -> np.ndarray:
         return self.steps[:, STEP_COLUMNS.index(name)]
+
+    def add_clearance(self, model: Pendulum) -> np.ndarray:
+        """The clearance between the coils in each stored frame [m]: the least centreline distance of
+        wire points half a coil or more apart, less the wire diameter (:mod:`.clearance`); negative
+        where the wire, which has no contact, passes through itself. Kept for the writers."""
+        cl = coil_clearance(model, self.spring_frames)
+        self.clearance = cl.distance - model.params.spring.wire_diameter
+        return self.clearance
+
+    def _step_clearance(self) -> np.ndarray:
+        """The clearance per step row: the frame's at the frames' steps, NaN between them."""
+        out = np.full(len(self.steps), np.nan)
+        out[self.frame_steps] = self.clearance
+        return out
 
     @property
     def t(self) -> np.ndarray:
         return self.column("t")
 
     def write_csv(self, path) -> None:
-        np.savetxt(path, self.steps, delimiter=",", header=",".join(STEP_COLUMNS), comments="",
-                   fmt=["%.6f"] + ["%.10e"] * (len(STEP_COLUMNS) - 2) + ["%d"])
+        """One row per step, :data:`STEP_COLUMNS`, and ``clearance`` [m] where it was computed (at the
+        stored frames; empty between them)."""
+        fmt = ["%.6f"] + ["%.10e"] * (len(STEP_COLUMNS) - 2) + ["%d"]
+        if self.clearance is None:
+            np.savetxt(path, self.steps, delimiter=",", header=",".join(STEP_COLUMNS), comments="", fmt=fmt)
+            return
+        lines = io.StringIO()
+        np.savetxt(lines, self.steps, delimiter=",", fmt=fmt)
+        cl = ["" if np.isnan(c) else f"{c:.6e}" for c in self._step_clearance()]
+        with open(path, "w") as f:
+            f.write(",".join(STEP_COLUMNS) + ",clearance\n")
+            f.writelines(f"{row},{c}\n" for row, c in zip(lines.getvalue().splitlines(), cl))
 
     def write_npz(self, path) -> None:
+        """The step rows, the constraint residuals, the spring frames and their steps, and where
+        computed the frames' ``clearance`` [m]."""
+        extra = {} if self.clearance is None else {"clearance": self.clearance}
         np.savez_compressed(path, columns=np.array(STEP_COLUMNS), steps=self.steps,
                             constraint_residual=self.constraint_residual, frame_steps=self.frame_steps,
-                            spring_frames=self.spring_frames, z_equilibrium=self.z_equilibrium)
+                            spring_frames=self.spring_frames, z_equilibrium=self.z_equilibrium, **extra)
 
 
 def pulled_down(model: Pendulum, equilibrium, displacement: float, twist: float) -> np.ndarray:
