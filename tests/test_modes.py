@@ -69,7 +69,11 @@ def test_fe_linearization_matches_the_lumped_model_and_classifies_the_modes(pape
     assert lin.asymmetry < 1e-8                     # a conservative system at rest: K is symmetric
     modes = lin.modes(6)
     kinds = [m.kind for m in modes]
-    assert kinds.count("bounce-twist") == 2 and "swing" in kinds
+    assert kinds == ["swing", "swing", "bounce-twist", "bounce-twist", "rocking", "rocking"]
+    # the sway and the tilt: each mode's kinetic energy almost all in its own kind of the bob's motion
+    for m in modes:
+        own = {"swing": m.swing_share, "rocking": m.rocking_share, "bounce-twist": m.bounce_share + m.twist_share}
+        assert own[m.kind] > 0.95
     lo, hi = bounce_twist_pair(modes)
     # the wire's mass enters the lumped model as a third of it: agreement to 0.2 %
     assert np.allclose([lo.frequency_hz, hi.frequency_hz], lumped.frequencies, rtol=2e-3)

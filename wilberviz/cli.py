@@ -338,10 +338,10 @@ def modes(
         typer.echo(json.dumps([m.to_json() for m in found], indent=2))
         return
     typer.echo(f"normal modes at the static equilibrium, e = {params.bob.eccentricity * 1e3:g} mm "
-               "(kinetic-energy shares of the bob's bounce, twist and swing)")
+               "(kinetic-energy shares of the bob's bounce, twist, swing and rocking)")
     for i, m in enumerate(found, 1):
         typer.echo(f"  {i:2d}  {m.frequency_hz:9.4f} Hz  {m.kind:12s}  bounce {m.bounce_share:6.1%}  "
-                   f"twist {m.twist_share:6.1%}  swing {m.swing_share:6.1%}")
+                   f"twist {m.twist_share:6.1%}  swing {m.swing_share:6.1%}  rocking {m.rocking_share:6.1%}")
 
 
 @app.command()

@@ -9,7 +9,8 @@ stable equilibrium, and the modes follow from ``Z^T M Z y = mu Z^T K Z y`` with 
 (the massless directions get mu = 0; docs/model.md#normal-modes).
 
 Each mode is classified by where its kinetic energy is: the bob's vertical motion and its turn about
-the axis ("bounce-twist"), the bob's sideways motion and tilt ("swing"), or the wire itself ("spring").
+the axis ("bounce-twist"), the bob's sideways motion ("swing", the pendulum's sway near 0.87 Hz), the
+bob's tilt ("rocking", about its own centre near 5.8 Hz), or the wire itself ("spring").
 """
 
 from __future__ import annotations
@@ -30,15 +31,17 @@ from .parallel import RunMap, serial
 @dataclass(frozen=True)
 class Mode:
     frequency_hz: float
-    kind: str                 # "bounce-twist", "swing" or "spring"
+    kind: str                 # "bounce-twist", "swing", "rocking" or "spring"
     bounce_share: float       # fraction of the mode's kinetic energy in the bob's vertical motion
     twist_share: float        # ... in the bob's turn about the spring axis
-    swing_share: float        # ... in the bob's sideways motion and tilt
+    swing_share: float        # ... in the bob's sideways motion (x, y)
+    rocking_share: float      # ... in the bob's tilt (the Cardan angles beta, gamma)
     shape: np.ndarray         # dq (nq,), with M-norm 1
 
     def to_json(self) -> dict:
         return {"frequency_hz": self.frequency_hz, "kind": self.kind, "bounce_share": self.bounce_share,
-                "twist_share": self.twist_share, "swing_share": self.swing_share}
+                "twist_share": self.twist_share, "swing_share": self.swing_share,
+                "rocking_share": self.rocking_share}
 
 
 class Linearization:
@@ -96,9 +99,14 @@ class Linearization:
             v[idx] = pb[idx]
             return float(v @ Mb @ v) / total
 
-        bounce, twist, swing = share([Z]), share([ALPHA]), share([0, 1, 4, 5])
-        kind = "bounce-twist" if bounce + twist >= 0.5 else ("swing" if swing >= 0.5 else "spring")
-        return Mode(f, kind, bounce, twist, swing, phi)
+        bounce, twist, swing, rocking = share([Z]), share([ALPHA]), share([0, 1]), share([4, 5])
+        if bounce + twist >= 0.5:
+            kind = "bounce-twist"
+        elif swing + rocking >= 0.5:
+            kind = "swing" if swing >= rocking else "rocking"
+        else:
+            kind = "spring"
+        return Mode(f, kind, bounce, twist, swing, rocking, phi)
 
 
 def normal_modes(model: Pendulum, eq: StaticState, count: int = 8) -> list[Mode]:
