@@ -73,7 +73,8 @@ def build_parameters(config: Path | None, eccentricity_mm: float | None, element
     return params
 
 
-EccOpt = typer.Option(None, "--eccentricity", help="Nut eccentricity e [mm] (default: the paper's inertia, 7.75).")
+EccOpt = typer.Option(None, "--eccentricity", help="Nut eccentricity e [mm], the nut on its screw (2.9625 to "
+                      "30.0375 mm on the paper's bob; default: 7.75 mm, the paper's inertia).")
 
 
 @app.command()
