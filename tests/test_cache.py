@@ -5,8 +5,10 @@ import numpy as np
 import pytest
 
 import wilberviz.solver.pendulum.cache as cache_mod
+import wilberviz.solver.pendulum.model_card as model_card_mod
 from wilberviz.solver.pendulum.cache import Cache
 from wilberviz.solver.pendulum.model import Pendulum, tangent_stiffness
+from wilberviz.solver.pendulum.model_card import cached_card
 from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.solvers.statics import StaticSolver
 
@@ -48,3 +50,26 @@ def test_equilibrium_and_stiffness_from_the_cache_are_the_solved_ones(tmp_path, 
     weaker = Pendulum(Parameters().with_values(discretization={"elements": 100}, environment={"gravity": 9.0}))
     with pytest.raises(AssertionError, match="solved again"):
         weaker.static_equilibrium(cache=c)
+
+
+def test_the_key_covers_every_folder_of_the_physics():
+    # a change of the beam's kernels or of the integrator must miss the cache, not only one of pendulum/
+    names = {p.relative_to(cache_mod.SOLVER_ROOT).as_posix() for p in cache_mod.sources()}
+    assert {"parts/_beam_kernels.py", "solvers/generalized_alpha.py", "discretization/bspline.py",
+            "pendulum/model.py"} <= names
+
+
+def test_model_card_from_the_cache_is_the_computed_one(tmp_path, monkeypatch):
+    c = Cache(tmp_path)
+    params = Parameters().with_values(discretization={"elements": 100})
+    first = cached_card(params, cache=c)
+    assert not first.from_cache
+
+    def no_card(*args, **kw):
+        raise AssertionError("computed again instead of loading the cache")
+
+    monkeypatch.setattr(model_card_mod, "model_card", no_card)
+    again = cached_card(params, cache=c)
+    assert again.from_cache and again.to_json() == first.to_json() and again.fit == first.fit
+    with pytest.raises(AssertionError, match="computed again"):           # another bob: another card
+        cached_card(params.with_values(bob={"eccentricity": 0.02}), cache=c)

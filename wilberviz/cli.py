@@ -86,12 +86,15 @@ def info(
 ) -> None:
     """Print the model card: sizes, bob, static equilibrium, tangent stiffnesses, tuning."""
     params = build_parameters(config, eccentricity, elements)
-    from wilberviz.solver.pendulum.model_card import model_card
-    from wilberviz.solver.solvers.statics import ConvergenceError
+    from wilberviz.solver.pendulum.model_card import cached_card
 
     try:
-        card, _, _ = model_card(params)
-    except ConvergenceError as exc:
+        card = cached_card(params)        # from the disk cache: without importing the solver (scipy.sparse)
+    except RuntimeError as exc:
+        from wilberviz.solver.solvers.statics import ConvergenceError
+
+        if not isinstance(exc, ConvergenceError):
+            raise
         fail(f"static equilibrium failed: {exc}")
     if as_json:
         typer.echo(json.dumps(card.to_json(), indent=2))
@@ -118,7 +121,7 @@ def info(
         f"  frequencies   vertical {card.vertical_frequency_hz:.4f} Hz, torsional {card.torsional_frequency_hz:.4f} Hz",
         f"  tuning        I_zz = delta m / k = {card.tuning_inertia_kgm2:.4e} kg m^2 -> "
         + (f"e = {e_t:.3f} mm" if e_t is not None else "no eccentricity on the screw reaches it"),
-        f"  computed in   {card.seconds:.2f} s",
+        f"  computed in   {card.seconds:.2f} s" + (" (read from the disk cache)" if card.from_cache else ""),
     ]
     typer.echo("\n".join(lines))
 

@@ -11,7 +11,6 @@ True
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -20,6 +19,7 @@ import scipy.sparse.linalg as spla
 from ..discretization.bspline import Mesh
 from ._beam_kernels import ortho_constraints
 from .beam import CrossSection, DirectorBeam
+from .fit_report import FitReport
 
 CurveFrame = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
@@ -56,14 +56,6 @@ def straight_line(length: float) -> CurveFrame:
         return r, np.broadcast_to(np.eye(3), (len(xi), 3, 3)).copy()
 
     return f
-
-
-@dataclass
-class FitReport:
-    centreline_error: float      # max |r0(xi) - r0*(xi)| on a fine sampling [m]
-    director_error: float        # max |d_i(xi) - D_i*(xi)| after the projection [-]
-    constraint_residual: float   # max |g| of the weak orthonormality constraints [-]
-    projection_iterations: int
 
 
 def project_directors(mesh: Mesh, Q: np.ndarray, tol: float = 1e-14, max_iter: int = 20) -> tuple[np.ndarray, int]:

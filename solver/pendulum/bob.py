@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from .params import Bob
 
@@ -91,6 +90,8 @@ def eccentricity_for_inertia(bob: Bob, I_zz: float) -> float | None:
     flo, fhi = f(lo), f(hi)
     if flo > 0 or fhi < 0:
         return None
+    from scipy.optimize import brentq  # here: scipy.optimize takes half a second to import
+
     return brentq(f, lo, hi, xtol=1e-12)
 
 

@@ -3,10 +3,10 @@ earlier one solved: the equilibrium under gravity (a load-stepping continuation,
 the tangent stiffnesses at it (four more static solves).
 
 An entry's key is a hash of what the solution depends on (the caller's key, e.g.
-:func:`wilberviz.solver.pendulum.model.statics_key`) and of the source code of this package, so that any change of
-the physics code makes new entries. The directory is ``$WILBERVIZ_CACHE_DIR``, by default
-``~/.cache/wilberviz``; ``WILBERVIZ_CACHE_DIR=off`` disables the cache. A missing, unreadable or
-unwritable cache is never an error: the solution is then computed.
+:func:`wilberviz.solver.pendulum.model.statics_key`) and of the source code of the physics package
+(all of ``solver/``), so that any change of the physics code makes new entries. The directory is
+``$WILBERVIZ_CACHE_DIR``, by default ``~/.cache/wilberviz``; ``WILBERVIZ_CACHE_DIR=off`` disables the
+cache. A missing, unreadable or unwritable cache is never an error: the solution is then computed.
 
 >>> import tempfile, numpy as np
 >>> c = Cache(tempfile.mkdtemp())
@@ -25,13 +25,21 @@ from pathlib import Path
 
 import numpy as np
 
+SOLVER_ROOT = Path(__file__).resolve().parents[1]      # solver/ (imported as wilberviz.solver)
+
+
+def sources() -> list[Path]:
+    """The physics package's Python files, in path order."""
+    return sorted(SOLVER_ROOT.rglob("*.py"))
+
 
 @lru_cache(maxsize=1)
 def source_fingerprint() -> str:
-    """sha256 of this package's Python sources (their names and contents, in name order)."""
+    """sha256 of the physics package's Python sources, every folder of it (their paths and contents,
+    in path order): a change of the beam's kernels makes new entries as a change here does."""
     h = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(path.name.encode())
+    for path in sources():
+        h.update(path.relative_to(SOLVER_ROOT).as_posix().encode())
         h.update(path.read_bytes())
     return h.hexdigest()
 

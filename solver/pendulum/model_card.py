@@ -5,14 +5,22 @@ stiffnesses and the tuning (docs/model.md). ``ModelCard.to_json`` is the stable 
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from ..parts.reference import FitReport
-from ..solvers.statics import StaticState
-from .model import ALPHA, Pendulum, Z, tuning
+import numpy as np
+
+from ..parts.fit_report import FitReport
+from .cache import Cache
 from .params import Parameters
+
+if TYPE_CHECKING:             # the model's modules (numba, scipy) are imported when a card is computed
+    from ..solvers.statics import StaticState
+    from .model import Pendulum
 
 
 @dataclass
@@ -41,6 +49,7 @@ class ModelCard:
     load_steps: int = 0
     newton_iterations: int = 0
     coupling_asymmetry: float = 0.0
+    from_cache: bool = False
 
     JSON_KEYS = ("unknowns_q", "unknowns_lambda", "bob_mass_kg", "bob_inertia_kgm2", "eccentricity_mm",
                  "static_stretch_m", "static_twist_rad", "axial_stiffness_N_per_m",
@@ -51,8 +60,35 @@ class ModelCard:
         return {k: getattr(self, k) for k in self.JSON_KEYS}
 
 
+def cached_card(params: Parameters | None = None, cache: Cache | None = None) -> ModelCard:
+    """The model card of ``params`` from the disk cache (:mod:`.cache`, keyed by all the parameters
+    and the physics' source), else :func:`model_card` and saved there: ``wilberviz info`` without
+    building the model when nothing changed (then ``from_cache``; ``seconds`` stays the time the card
+    took to compute)."""
+    params = params or Parameters()
+    cache = Cache.default() if cache is None else cache
+    key = ("card", params)
+    hit = cache.load("card", key)
+    if hit is not None:
+        try:
+            fields = json.loads(str(hit["card"]))
+            fields["fit"] = FitReport(**fields["fit"])
+            card = ModelCard(**fields, from_cache=True)
+        except (KeyError, TypeError, ValueError):
+            card = None
+        if card is not None:
+            return card
+    card, _, _ = model_card(params)
+    fields = dataclasses.asdict(card)
+    del fields["from_cache"]
+    cache.save("card", key, card=np.array(json.dumps(fields)))
+    return card
+
+
 def model_card(params: Parameters | None = None) -> tuple[ModelCard, Pendulum, StaticState]:
     """Everything ``wilberviz info`` reports: sizes, bob, static state, tangent stiffnesses, tuning."""
+    from .model import ALPHA, Pendulum, Z, tuning
+
     t0 = time.perf_counter()
     model = Pendulum(params)
     p = model.params

@@ -46,10 +46,16 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.signal import butter, sosfiltfilt
 
 from .lumped import LumpedModel
+
+
+def _least_squares(*args, **kwargs):
+    """scipy.optimize.least_squares, imported when first used (it takes half a second: the command
+    line imports this module for ``wilberviz fit`` and would pay it for every command)."""
+    from scipy.optimize import least_squares
+
+    return least_squares(*args, **kwargs)
 
 GRAVITY = 9.81                   # [m/s^2] what an accelerometer reads at rest, beside 0 (linear acceleration)
 
@@ -392,7 +398,7 @@ def fit_modes(series: Series) -> ModalFit:
 
     res = None
     for _ in range(3):                  # refit with each channel weighted by its own residual rms
-        res = least_squares(residual, p0 if res is None else res.x, args=(weights,), method="lm", x_scale="jac")
+        res = _least_squares(residual, p0 if res is None else res.x, args=(weights,), method="lm", x_scale="jac")
         r = res.fun.reshape(2, -1) * weights[:, None]
         rms = np.sqrt(np.mean(r**2, axis=1))
         new = np.maximum(rms, 1e-12 * np.array([np.ptp(y) for y in ys]))
@@ -550,7 +556,7 @@ def identify(fit: ModalFit, m: float | None = None, I: float | None = None) -> I
     def whitened(p):
         return np.linalg.solve(L, _observables_of(mass, float(I), *p) - o)
 
-    res = least_squares(whitened, start, method="lm", x_scale=np.abs(start))
+    res = _least_squares(whitened, start, method="lm", x_scale=np.abs(start))
     J = _jacobian_of(whitened, res.x)
     cov3 = np.linalg.inv(J.T @ J)
     chi2 = float(2 * res.cost)
@@ -588,6 +594,8 @@ def integrate(t: np.ndarray, rate: np.ndarray, cutoff: float, reference: np.ndar
     from ``reference`` (the fitted motion, whose modes lie above the cut-off: it fixes the integration
     constants and keeps the ends clean) that a quadratic and a zero-phase second-order Butterworth
     low-pass at ``cutoff`` hold; without a reference, the integral itself is high-passed."""
+    from scipy.signal import butter, sosfiltfilt  # here: scipy.signal takes a second to import (wilberviz info)
+
     t = np.asarray(t, dtype=float)
     y = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
     d = y - (0.0 if reference is None else np.asarray(reference, dtype=float))
