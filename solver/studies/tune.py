@@ -118,9 +118,9 @@ def batched_maximum(f_batch: Callable[[list[float]], Sequence[float]], lo: float
     (``f_batch(xs)``: one batch of side-by-side runs; a point evaluated before is not evaluated
     again, which with an odd count is the best point, in the middle), then narrows the bracket to the
     best point's nearest evaluated neighbours (the window's ends where it has none), so a round
-    shrinks it by 2 / (points + 1). Rounds go on until their points lie at most ``spacing`` apart; the answer is the
-    vertex of the parabola through the best point and its neighbours (:func:`vertex`), the best point
-    itself where it is the outermost one evaluated.
+    shrinks it by 2 / (points + 1). Rounds go on until their points lie at most ``spacing`` apart;
+    the answer is the vertex of the parabola through the best point and its neighbours
+    (:func:`vertex`), the best point itself where it is the outermost one evaluated.
 
     >>> x, seen = batched_maximum(lambda xs: [-(x - 0.3) ** 2 for x in xs], 0.0, 1.0, 4, 0.05)
     >>> round(x, 12), len(seen)
