@@ -193,8 +193,10 @@ class DaskMap:
 @contextmanager
 def engine_map(scheduler: str | None, workers: int | None) -> Iterator[DaskMap]:
     """The run map of a command's ``--scheduler``/``--workers``: a one-line error and exit code 2 for
-    bad options or an unreachable scheduler, exit code 1 if the local cluster does not start; prints
-    where the runs go."""
+    bad options or an unreachable scheduler, exit code 1 if the local cluster does not start or a
+    run's worker dies twice; prints where the runs go."""
+    from distributed import KilledWorker
+
     try:
         check_options(scheduler, workers)
         with dask_client(scheduler, workers) as client:
@@ -202,6 +204,9 @@ def engine_map(scheduler: str | None, workers: int | None) -> Iterator[DaskMap]:
                 check_workers(client)
             typer.echo(where(client, scheduler), err=True)
             yield DaskMap(client)
+    except KilledWorker as exc:
+        typer.echo(f"error: a run's worker died twice (it was retried once): {one_line(exc)}", err=True)
+        raise typer.Exit(1) from None
     except SchedulerError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
