@@ -24,10 +24,14 @@ import viser.uplot as vu
 from wilberviz.solver.pendulum.params import Parameters
 
 from .live import DISPLACEMENT_RANGE, TWIST_RANGE, LiveSession, LiveSettings
+from .presets import BY_LABEL, PRESETS
 from .scene import DETAIL, Scene
 
 START_LABELS = {"pull down from equilibrium": "equilibrium", "release from unloaded spring (paper)": "unloaded"}
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
+CUSTOM_SCENE = "custom (the Pendulum folder)"
+FRAME_BUTTONS = ("|< start", "< frame", "frame >")
+PLOT_WINDOW_LABELS = ("20 s", "60 s", "120 s")       # readouts.PLOT_WINDOWS
 DEBOUNCE = 0.5              # [s] a control restarts the run once it has rested this long (at least)
 MAX_REST = 2.0              # [s] ... and at most this long, however slowly its client sends
 REST_PER_GAP = 3.0          # a drag has settled after this many of its client's longest update intervals
@@ -48,6 +52,9 @@ class Actions(Protocol):
     def stop_recording(self): ...
     def load_measurement(self, name: str, content: bytes, client=None) -> int | None: ...
     def clear_measurement(self) -> None: ...
+    def apply_preset(self, preset) -> int | None: ...
+    def save_preset(self, client=None): ...
+    def load_preset(self, name: str, content: bytes, client=None) -> int | None: ...
     def notify(self, title: str, body: str, error: bool = False, client=None) -> None: ...
 
 
@@ -123,6 +130,7 @@ class NumberField:
         self.value = float(initial)
         self._lock = threading.RLock()
         self._timer: threading.Timer | None = None
+        self._input_at = -math.inf          # time.monotonic() of the last input from a tab
         self._disabled = False
         self._slider_digits = max(1, -math.floor(math.log10(step)))     # step 1 -> 0.1, 0.05 -> 0.01
         self._text_echo = format_number(self.value, digits)
@@ -154,6 +162,18 @@ class NumberField:
             self.value = float(v)
             self._push(self.value)
 
+    def idle(self, seconds: float) -> bool:
+        """No input from a tab for ``seconds`` and no typed text waiting to be read."""
+        return self._timer is None and time.monotonic() - self._input_at >= seconds
+
+    def set_range(self, lo: float, hi: float) -> None:
+        """A new range (the slider's too), for a number whose valid values grow (the timeline's time)."""
+        with self._lock:
+            if (lo, hi) == self.range:
+                return
+            self.range = (lo, hi)
+            self.slider.min, self.slider.max = lo, max(hi, lo + 1e-9)
+
     @property
     def disabled(self) -> bool:
         return self._disabled
@@ -176,6 +196,7 @@ class NumberField:
             if self._disabled:
                 self._push(self.value)
                 return
+            self._input_at = time.monotonic()
             self._slider_echo = v
             self._apply(v, _client_id(event), event)
 
@@ -186,6 +207,7 @@ class NumberField:
             if self._disabled:
                 self._push(self.value, slider=False)
                 return
+            self._input_at = time.monotonic()
             self._cancel_timer()
             self._timer = threading.Timer(TEXT_REST, self._read_text, args=(event,))
             self._timer.daemon = True
@@ -226,15 +248,35 @@ class NumberField:
         self.on_change(c, client)
 
 
-def _plot(gui, title: str, x_label: str, series: tuple, aspect: float = 2.0):
-    """A uPlot of ``series`` against x, both axes auto-scaled, one point at the origin until data come.
+# the playhead in a time plot: a series on a scale of its own whose fixed range lies between its two
+# values, 0 before the clock and 1 from it (readouts.with_cursor), so that only its jump, a vertical line
+# at the clock, is drawn
+PLAYHEAD = vu.Series(label="playhead", stroke="#333333", width=1.5, scale="playhead")
+PLAYHEAD_SCALE = vu.Scale(auto=False, range=(0.2, 0.8))
+
+
+def _plot(gui, title: str, x_label: str, series: tuple, aspect: float = 2.0, playhead: bool = True):
+    """A uPlot of ``series`` against x (and the playhead's line), both axes auto-scaled, one point at
+    the origin until data come.
 
     Never zero points: viser 1.1.1's plot keeps its x range relative to the data's extent, and from an
     empty first data set (extent +-inf) that range becomes NaN for good; the tab then draws axes only,
     with no x ticks, until it is reloaded."""
-    return gui.add_uplot(data=(np.zeros(1),) * (len(series) + 1), title=title, aspect=aspect,
-                         series=(vu.Series(label=x_label),) + series,
-                         scales={"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)})
+    extra = (PLAYHEAD,) if playhead else ()
+    scales = {"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)}
+    if playhead:
+        scales["playhead"] = PLAYHEAD_SCALE
+    return gui.add_uplot(data=(np.zeros(1),) * (len(series) + len(extra) + 1), title=title, aspect=aspect,
+                         series=(vu.Series(label=x_label),) + series + extra, scales=scales)
+
+
+def phase_scales(z_mm: float, twist_deg: float) -> dict:
+    """The phase portrait's scales: both fixed, [-z_mm, z_mm] and [-twist_deg, twist_deg]. uPlot draws
+    a series only between the data indices nearest its x range's ends (found by bisection, which
+    assumes sorted x): with a range wider than the data on both sides they are the first and the last,
+    and the curve is drawn whole, in time order, however its x (the displacement) runs."""
+    return {"x": vu.Scale(time=False, auto=False, range=(-z_mm, z_mm)),
+            "y": vu.Scale(auto=False, range=(-twist_deg, twist_deg))}
 
 
 class Controls:
@@ -245,6 +287,8 @@ class Controls:
         self.session, self.scene, self.actions = session, scene, actions
         self.server = server
         self.pending = Debounce()
+        self._scene_echo = CUSTOM_SCENE
+        self._phase_lock = threading.Lock()
         gui = server.gui
         lo, hi = params.bob.eccentricity_range
         self.e_range = (math.ceil(lo * 1e4) / 10, math.floor(hi * 1e4) / 10)      # [mm], 0.1 mm grid
@@ -263,6 +307,15 @@ class Controls:
             vu.Series(label="twist kinetic", stroke="#f0a0a0", width=1),
             vu.Series(label="potential (strain + gravity)", stroke="#9a9a9a", width=1)))
         notify = actions.notify
+        with gui.add_folder("Scenes"):
+            self.gui_scene = gui.add_dropdown("Scene", (CUSTOM_SCENE,) + tuple(p.label for p in PRESETS),
+                                              initial_value=CUSTOM_SCENE,
+                                              hint="One click: the nuts and the start of a lecture scene, restarted")
+            self.gui_scene_info = gui.add_markdown("Choose a scene, or set the Pendulum folder yourself.")
+            self.gui_preset_save = gui.add_button("Save settings as preset", icon=viser.Icon.DOWNLOAD,
+                                                  hint="A .toml file of the nuts and the start (serve --preset FILE)")
+            self.gui_preset_load = gui.add_upload_button("Load preset (.toml)", icon=viser.Icon.UPLOAD,
+                                                         mime_type=".toml,.txt")
         with gui.add_folder("Pendulum"):
             self.e_field = NumberField(
                 gui, "Nut eccentricity [mm]", "nut eccentricity", "mm", self.e_range, 0.05,
@@ -282,6 +335,13 @@ class Controls:
             self.gui_play = gui.add_button("Pause")
             self.gui_restart = gui.add_button("Restart")
             self.gui_speed = gui.add_dropdown("Speed", SPEEDS, initial_value="1x")
+            self.time_field = NumberField(
+                gui, "Time [s]", "time", "s", (0.0, 1.0), 0.01, 0.0, notify,
+                lambda v, client: session.seek(v),
+                hint="The playback clock: drag or type to go back to any moment computed (at least the last "
+                     "120 s are kept).", digits=3)
+            self.gui_frame = gui.add_button_group("Frame", FRAME_BUTTONS)
+            self.gui_window = gui.add_dropdown("Plot window", PLOT_WINDOW_LABELS, initial_value=PLOT_WINDOW_LABELS[0])
         with gui.add_folder("Normal modes", expand_by_default=False):
             self.gui_modes_info = gui.add_markdown("Lumped 2-DOF model (Berg & Marshall) with the FE model's "
                                                    "stiffnesses: computing...")
@@ -296,8 +356,16 @@ class Controls:
                 vu.Series(label="lower", stroke="#1f77b4", width=2),
                 vu.Series(label="upper", stroke="#d62728", width=2),
                 vu.Series(label="bounce alone", stroke="#7f7f7f", width=1, dash=(4, 4)),
-                vu.Series(label="twist alone", stroke="#bcbd22", width=1, dash=(4, 4))), aspect=1.6)
+                vu.Series(label="twist alone", stroke="#bcbd22", width=1, dash=(4, 4))), aspect=1.6,
+                playhead=False)
             self.gui_crossing_now = gui.add_markdown("")
+        with gui.add_folder("Phase portrait and modes", expand_by_default=False) as self.phase_folder:
+            self.gui_phase_info = gui.add_markdown(
+                "The bob's displacement against its twist over the plot window (a Lissajous figure: its shape "
+                "shows the phase shift between bouncing and twisting), and the energy in each of the lumped "
+                "model's two normal modes: constant where no energy moves between the modes.")
+            self.gui_phase = gui.add_checkbox("Show the phase portrait and the modes' energies", False)
+        self.plot_phase = self.plot_modes = None
         with gui.add_folder("Measurement", expand_by_default=False):
             self.gui_measure_info = gui.add_markdown(
                 "A measured series drawn dashed over the live plots, the run restarted from its release: a CSV "
@@ -314,6 +382,10 @@ class Controls:
             self.gui_stripe = gui.add_checkbox("Twist marker (stripe)", scene.stripe)
         with gui.add_folder("Record", expand_by_default=False):
             self.gui_record = gui.add_checkbox("Record to .rrd", False)
+            self.gui_record_start = gui.add_checkbox(
+                "From the start of the run", True,
+                hint="The file begins at t = 0 (the frames kept so far are written first, then it goes on live); "
+                     "untick to begin at the frame shown")
             self.gui_record_info = gui.add_markdown("Writes the run being shown to a Rerun file.")
         # the sliders by their old names (tests, benchmarks); their text boxes are the fields' ``text``
         self.gui_e, self.gui_disp, self.gui_twist = self.e_field.slider, self.disp_field.slider, self.twist_field.slider
@@ -329,6 +401,30 @@ class Controls:
             pending.add(_client_id(event), start=start)
             self.disp_field.disabled = self.twist_field.disabled = start == "unloaded"
 
+        @self.gui_scene.on_update
+        def _(event) -> None:
+            preset = BY_LABEL.get(self.gui_scene.value)
+            if preset is not None and self.gui_scene.value != self._scene_echo:
+                self._scene_echo = self.gui_scene.value
+                actions.apply_preset(preset)
+
+        self.gui_preset_save.on_click(lambda event: actions.save_preset(client=getattr(event, "client", None)))
+
+        @self.gui_preset_load.on_upload
+        def _(event) -> None:
+            f = self.gui_preset_load.value
+            actions.load_preset(f.name, f.content, client=getattr(event, "client", None))
+
+        @self.gui_frame.on_click
+        def _(event) -> None:
+            which = event.target.value
+            if which == FRAME_BUTTONS[0]:
+                session.seek(-math.inf)
+            else:
+                session.step_frames(-1 if which == FRAME_BUTTONS[1] else 1)
+            self.gui_play.label = "Pause" if session.playing else "Play"
+
+        self.gui_phase.on_update(lambda event: self.show_phase(self.gui_phase.value))
         self.gui_tune.on_click(lambda event: actions.tune_nuts())
         self.gui_mode_lo.on_click(lambda event: actions.launch_mode(0))
         self.gui_mode_hi.on_click(lambda event: actions.launch_mode(1))
@@ -361,9 +457,45 @@ class Controls:
             else:
                 actions.stop_recording()
 
+    def show_scene(self, label: str) -> None:
+        """Show ``label`` in the Scene dropdown without applying it (a scene started elsewhere, or custom)."""
+        self._scene_echo = label
+        self.gui_scene.value = label
+
+    def show_timeline(self, span: tuple[float, float], t: float, has_start: bool) -> None:
+        """The time field over the frames kept, at the clock ``t`` (left alone while a tab uses it)."""
+        f = self.time_field
+        f.set_range(round(span[0], 3), max(round(span[1], 3), round(span[0], 3) + 0.001))
+        if f.idle(1.0) and abs(f.value - t) > 5e-4:
+            f.show(round(t, 3))
+        on = has_start
+        if self.gui_record_start.disabled == on:
+            self.gui_record_start.disabled = not on
+            self.gui_record_start.hint = ("The file begins at t = 0 (the frames kept so far are written first, then "
+                                          "it goes on live)" if on else "The run's start is no longer kept: the file "
+                                          "begins at the frame shown")
+
+    def show_phase(self, on: bool) -> None:
+        """Add (or remove) the phase portrait and the modes' energy plots in their folder."""
+        with self._phase_lock:
+            if on and self.plot_phase is None:
+                with self.phase_folder:
+                    self.plot_phase = self.server.gui.add_uplot(
+                        data=(np.zeros(1), np.zeros(1)), title="twist [deg] against displacement [mm]",
+                        series=(vu.Series(label="displacement [mm]"),
+                                vu.Series(label="twist [deg]", stroke="#6a3d9a", width=1.5)),
+                        scales=phase_scales(10.0, 10.0), aspect=1.2)
+                    self.plot_modes = _plot(self.server.gui, "energy [mJ] in the lumped model's normal modes", "t [s]",
+                                            (vu.Series(label="lower mode", stroke="#2ca02c", width=2),
+                                             vu.Series(label="upper mode", stroke="#ff7f0e", width=2)))
+            elif not on and self.plot_phase is not None:
+                self.plot_phase.remove()
+                self.plot_modes.remove()
+                self.plot_phase = self.plot_modes = None
+
     def stop(self) -> None:
         """Forget typed text not read yet (the server is stopping)."""
-        for f in (self.e_field, self.disp_field, self.twist_field, self.thickness_field):
+        for f in (self.e_field, self.disp_field, self.twist_field, self.thickness_field, self.time_field):
             with f._lock:
                 f._cancel_timer()
 

@@ -15,6 +15,7 @@ sees the same pendulum and the same controls (``server.gui`` is shared).
 
 from __future__ import annotations
 
+import inspect
 import math
 import socket
 import threading
@@ -31,6 +32,7 @@ from wilberviz.solver.studies.tune import mode_start
 from .controls import Controls
 from .live import DISPLACEMENT_RANGE, TWIST_RANGE, LiveError, LiveSession, LiveSettings, Statics
 from .player import Player
+from .presets import Scenes
 from .readouts import Readouts
 from .scene import Scene
 
@@ -61,12 +63,16 @@ class App:
     """
 
     def __init__(self, params: Parameters, host: str = "127.0.0.1", port: int = 8080, dt: float | None = None,
-                 record_dir: Path = Path("."), log=print, statics: Statics | None = None):
+                 record_dir: Path = Path("."), log=print, statics: Statics | None = None, cache=None,
+                 preset=None):
+        """``cache``: a :class:`~wilberviz.runcache.RunCache` (None: every run is computed); ``preset``: a
+        :class:`~wilberviz.presets.Preset` to start with (once the tuning is known, if it needs it)."""
         check_port(host, port)
         live = LiveSettings(eccentricity=params.bob.eccentricity, **({"dt": dt} if dt else {}))
         self.log = log
         self.record_dir = Path(record_dir)
-        self.session = LiveSession(params, live, statics or Statics())
+        self.scenes = Scenes(self)
+        self.session = LiveSession(params, live, statics or Statics(), cache=cache)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
         self.scene = Scene(self.server, params)
@@ -77,6 +83,8 @@ class App:
         self._tuning_thread = threading.Thread(target=self._compute_tuning, name="wilberviz-tuning", daemon=True)
         self._tuning_thread.start()
         self.player.start()
+        if preset is not None:
+            self.apply_preset(preset)
 
     def __getattr__(self, name: str):
         controls = self.__dict__.get("controls")
@@ -114,8 +122,9 @@ class App:
             return None
         self.player.new_run()
         self.readouts.show_modes()
+        scene = self.scenes.restarted(bool(changes))
         self.log(f"restart {gen}: eccentricity {params.bob.eccentricity * 1e3:.2f} mm, start {live.start}, "
-                 f"displacement {live.displacement * 1e3:g} mm, twist {math.degrees(live.twist):g} deg")
+                 f"displacement {live.displacement * 1e3:g} mm, twist {math.degrees(live.twist):g} deg" + scene)
         if self.player.recording:
             self.stop_recording(quiet=True)
             self.start_recording()
@@ -138,6 +147,17 @@ class App:
                                "and restart")
         c.gui_mode_lo.disabled = c.gui_mode_hi.disabled = False
         self.readouts.show_modes()
+        self.scenes.tuning_known()
+
+    # -- scenes (wilberviz.presets.Scenes) -----------------------------------------------------------
+    def apply_preset(self, preset) -> int | None:
+        return self.scenes.apply(preset)
+
+    def save_preset(self, client=None) -> Path | None:
+        return self.scenes.save(client)
+
+    def load_preset(self, name: str, content: bytes, client=None) -> int | None:
+        return self.scenes.load(name, content, client)
 
     def tune_nuts(self) -> int | None:
         """Move the nuts to the tuning eccentricity (equal uncoupled frequencies) and restart."""
@@ -209,8 +229,16 @@ class App:
             self.notify("Not recording", problem, error=True)
             self.controls.gui_record.value = False
             return None
-        self.player.record(RrdLogger(path, w.model, w.live.run_settings(), w.z_eq, w.alpha_eq), w.generation)
-        self.controls.gui_record_info.content = f"Recording to `{path.resolve()}`"
+        from_start = self.controls.gui_record_start.value and w.timeline.has_start     # (issue 17: the whole run)
+        shown = self.player.frame
+        after = -math.inf if from_start or shown is None else shown.t - 1e-9
+        # a model of its own: the worker steps w.model meanwhile, and the logger may solve statics on its model
+        extra = {"stiffness": self.session.statics.cached_tuning(w.params)} if "stiffness" in inspect.signature(
+            RrdLogger).parameters and self.session.statics.cached_tuning(w.params) is not None else {}
+        logger = RrdLogger(path, Pendulum(w.params), w.live.run_settings(), w.z_eq, w.alpha_eq, **extra)
+        self.player.record(logger, w, after)
+        self.controls.gui_record_info.content = (f"Recording to `{path.resolve()}`"
+                                                 + (" from the start of the run" if from_start else ""))
         self.notify("Recording", f"writing {path.resolve()}")
         return path
 
