@@ -443,8 +443,11 @@ def serve(
     eccentricity: float | None = EccOpt,
     dt: float | None = typer.Option(None, "--dt", help="Live time step [s] (default 2.5e-3; see benchmarks/live.py)."),
     record_dir: Path = typer.Option(Path("."), "--record-dir", help="Where the Record toggle writes its .rrd files."),
+    preset: str | None = typer.Option(None, "--preset", help="Start with a lecture scene: paper-nuts, tuned, detuned, "
+                                      "lower-mode, upper-mode, paper-release, or a preset file (.toml)."),
 ) -> None:
-    """Serve the interactive 3D pendulum in the browser until Ctrl-C."""
+    """Serve the interactive 3D pendulum in the browser until Ctrl-C (finished runs are kept in the run
+    cache: see wilberviz precompute)."""
     import time
 
     if not (0 <= port <= 65535):
@@ -454,6 +457,14 @@ def serve(
     if not record_dir.is_dir():
         fail(f"--record-dir {record_dir}: no such directory")
     params = build_parameters(config, eccentricity, elements)
+    from .presets import PresetError, find
+    from .runcache import CacheSizeError, RunCache
+
+    try:
+        scene = find(preset, params.bob.eccentricity_range) if preset is not None else None
+        cache = RunCache.default()
+    except (PresetError, CacheSizeError) as exc:
+        fail(str(exc))
     from .serve import App, PortBusy
 
     def log(msg: str) -> None:
@@ -461,7 +472,7 @@ def serve(
         sys.stdout.flush()
 
     try:
-        server = App(params, host=host, port=port, dt=dt, record_dir=record_dir, log=log)
+        server = App(params, host=host, port=port, dt=dt, record_dir=record_dir, log=log, cache=cache, preset=scene)
     except PortBusy as exc:
         fail(str(exc))
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
@@ -484,6 +495,11 @@ def serve(
 from .lab import fit as fit_command  # noqa: E402  (wilberviz/lab.py: a measured pendulum beside the model)
 
 app.command("fit")(fit_command)
+
+
+from .precompute import precompute as precompute_command  # noqa: E402  (wilberviz/precompute.py: the run cache)
+
+app.command("precompute")(precompute_command)
 
 
 def main() -> None:
