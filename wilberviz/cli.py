@@ -496,6 +496,10 @@ from .lab import fit as fit_command  # noqa: E402  (wilberviz/lab.py: a measured
 
 app.command("fit")(fit_command)
 
+from .video import video as video_command  # noqa: E402  (wilberviz/video.py: a run rendered to an mp4 or a GIF)
+
+app.command("video")(video_command)
+
 
 from .precompute import precompute as precompute_command  # noqa: E402  (wilberviz/precompute.py: the run cache)
 
