@@ -70,8 +70,8 @@ def _read_progress(path: Path) -> float:
 class Bar:
     """A progress bar on stderr over the scenes' simulated seconds, redrawn by a thread."""
 
-    def __init__(self, items: list[dict], stream=sys.stderr):
-        self.items, self.stream = items, stream
+    def __init__(self, items: list[dict], stream=None):
+        self.items, self.stream = items, stream or sys.stderr
         self.total = sum(i["seconds"] for i in items)
         self.t0 = time.perf_counter()
         self._halt = threading.Event()
