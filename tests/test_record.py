@@ -1,5 +1,7 @@
-"""Recording runs to .rrd with Rerun: read back with Rerun's own reader; Ctrl-C; bad output paths."""
+"""Recording runs to .rrd with Rerun: read back with Rerun's own reader (the plots in the app's units,
+the blueprint's views and eye); Ctrl-C; bad output paths."""
 
+import math
 import os
 import signal
 import subprocess
@@ -12,7 +14,8 @@ import pytest
 from rerun.chunk import RrdReader
 
 from wilberviz.record import RrdLogger, rerun_executable
-from wilberviz.solver.pendulum.model import Pendulum
+from wilberviz.solver.pendulum.model import Pendulum, tuning
+from wilberviz.solver.studies.analysis import uncoupled_energies
 from wilberviz.solver.studies.simulation import ENERGY_KEYS, Run, RunSettings, collect
 
 ENV = {**os.environ, "RERUN_ANALYTICS": "0"}
@@ -30,6 +33,24 @@ def read(path):
     return out
 
 
+def series(path, entity):
+    """The logged values of ``entity`` in the order of sim_time."""
+    return np.array([v[0] for _, v in sorted((t, v) for t, v in read(path)[entity] if t is not None)])
+
+
+def components(path, prefix: str, store=None) -> dict:
+    """{entity path: {component column: values}} of the static or blueprint columns whose name starts
+    with ``prefix`` (e.g. "SeriesLines:", "ViewBlueprint:", "EyeControls3D:")."""
+    reader = RrdReader(str(path))
+    out = {}
+    for ch in reader.stream(store=reader.blueprints()[0] if store == "blueprint" else None):
+        rb = ch.to_record_batch()
+        cols = {n: rb.column(n).to_pylist()[-1] for n in rb.schema.names if n.startswith(prefix)}
+        if cols:
+            out.setdefault(str(ch.entity_path), {}).update(cols)
+    return out
+
+
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     path = tmp_path_factory.mktemp("rrd") / "short.rrd"
@@ -41,15 +62,15 @@ def recorded(tmp_path_factory):
     traj, error = collect(run, on_frame=logger)
     logger.close()
     assert error is None
-    return path, traj, st
+    return path, traj, st, model, run
 
 
 def test_entity_paths_and_frames_on_sim_time(recorded):
-    path, traj, st = recorded
+    path, traj, st, _, _ = recorded
     data = read(path)
     expected = {"/world/spring", "/world/bob", "/world/bob/mesh", "/world/clamp", "/parameters",
                 "/plots/motion/displacement", "/plots/motion/twist", "/plots/solver/newton_iterations",
-                *(f"/plots/energy/{k}" for k in ENERGY_KEYS)}
+                "/plots/exchange/bouncing", "/plots/exchange/twisting", *(f"/plots/energy/{k}" for k in ENERGY_KEYS)}
     assert expected <= set(data)
     frames = len(traj.frame_steps)
     assert frames == st.steps // st.frame_every + 1 == 12
@@ -60,15 +81,68 @@ def test_entity_paths_and_frames_on_sim_time(recorded):
 
 
 def test_logged_displacement_is_the_simulations_own_series(recorded):
-    path, traj, st = recorded
-    rows = sorted((t, v[0]) for t, v in read(path)["/plots/motion/displacement"] if t is not None)
-    logged = np.array([v for _, v in rows])
-    own = traj.column("z")[traj.frame_steps] - traj.z_equilibrium
-    assert np.array_equal(logged, own)          # the very same doubles
+    path, traj, _, _, _ = recorded
+    own = (traj.column("z")[traj.frame_steps] - traj.z_equilibrium) * 1e3       # [mm], as the app shows it
+    assert np.array_equal(series(path, "/plots/motion/displacement"), own)      # the very same doubles
+
+
+def test_plots_in_the_apps_units(recorded):
+    """Twist in deg, energies in mJ, and the bouncing and twisting energies as the app computes them
+    (analysis.uncoupled_energies with the loaded spring's k and delta)."""
+    path, traj, _, model, run = recorded
+    fs = traj.frame_steps
+    dz = traj.column("z")[fs] - traj.z_equilibrium
+    da = traj.column("alpha")[fs] - model.bob_coordinates(run.equilibrium.q)[3]
+    assert np.allclose(series(path, "/plots/motion/twist"), np.degrees(da), rtol=1e-12, atol=0)
+    for k in ENERGY_KEYS:
+        assert np.allclose(series(path, f"/plots/energy/{k}"), traj.column(k)[fs] * 1e3, rtol=1e-12, atol=0)
+    tune = tuning(model, run.equilibrium)
+    E_b, E_t = uncoupled_energies(dz, da, tune.k, tune.delta, traj.column("E_kin_trans")[fs],
+                                  traj.column("E_kin_rot")[fs])
+    assert np.allclose(series(path, "/plots/exchange/bouncing"), E_b * 1e3, rtol=1e-9, atol=0)
+    assert np.allclose(series(path, "/plots/exchange/twisting"), E_t * 1e3, rtol=1e-9, atol=0)
+    assert E_b[0] * 1e3 > 100 > E_t[0] * 1e3 > 0      # the paper's release: nearly all of it bouncing
+
+
+def test_views_and_series_name_their_units(recorded):
+    path = recorded[0]
+    views = {c["ViewBlueprint:space_origin"][0]: c["ViewBlueprint:display_name"][0]
+             for c in components(path, "ViewBlueprint:", "blueprint").values() if "ViewBlueprint:space_origin" in c}
+    assert views["/plots/motion"] == "displacement [mm] and twist [deg]"
+    assert views["/plots/exchange"] == "bouncing and twisting energy [mJ]"
+    assert views["/plots/energy"] == "energies [mJ]"
+    names = {e: c["SeriesLines:names"][0] for e, c in components(path, "SeriesLines:").items()}
+    assert {e: n for e, n in names.items() if e.startswith("/plots/exchange/")} == {
+        "/plots/exchange/bouncing": "bouncing [mJ]", "/plots/exchange/twisting": "twisting [mJ]"}   # exactly these
+    assert names["/plots/motion/displacement"] == "displacement [mm]"
+    assert names["/plots/motion/twist"] == "twist [deg]"
+    assert all(names[f"/plots/energy/{k}"] == f"{k} [mJ]" for k in ENERGY_KEYS)
+
+
+def test_the_eye_frames_the_pendulum_from_the_clamp_to_the_bobs_lowest_point(recorded):
+    """The 3D view's eye sees the clamp's top and the lowest point the released bob reaches (its
+    equilibrium less its start's height above it, less its half height) inside Rerun's vertical field
+    of view (55 deg), and the span fills more than half of it."""
+    path, traj, _, model, _ = recorded
+    eye = next(c for c in components(path, "EyeControls3D:", "blueprint").values()
+               if "EyeControls3D:position" in c)
+    position, target = np.array(eye["EyeControls3D:position"][0]), np.array(eye["EyeControls3D:look_target"][0])
+    z_eq = traj.z_equilibrium
+    lowest = z_eq - abs(traj.column("z")[0] - z_eq) - 0.025
+    clamp_top = model.Q0[-1, 2] + 0.012
+    axis = (target - position) / np.linalg.norm(target - position)
+
+    def angle(a, b):
+        return math.degrees(math.acos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+
+    top, bottom = np.array([0.0, 0.0, clamp_top]) - position, np.array([0.0, 0.0, lowest]) - position
+    for p in (top, bottom, np.array([0.05, 0.05, lowest]) - position, np.array([-0.05, -0.05, lowest]) - position):
+        assert angle(p, axis) < 27.5
+    assert angle(top, bottom) > 0.5 * 55
 
 
 def test_rrd_verify_accepts_the_file(recorded):
-    path, _, _ = recorded
+    path = recorded[0]
     r = subprocess.run([rerun_executable(), "rrd", "verify", str(path)], capture_output=True, text=True, env=ENV,
                        timeout=120)
     assert r.returncode == 0, r.stderr
@@ -109,3 +183,4 @@ def test_bad_output_path_fails_at_once(tmp_path, target, words):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "--out" in lines[0]
     assert "recording" not in r.stderr              # no simulation ran
+

@@ -1,46 +1,109 @@
 """Log a run to a Rerun ``.rrd`` file as it is computed, and replay files.
 
-Layout on the timeline ``sim_time`` (seconds):
+Layout on the timeline ``sim_time`` (seconds); the plots in the app's units (mm, deg, mJ):
 
-- ``/world/spring``: the centreline as a line strip with the wire's radius (renders as a tube)
+- ``/world/spring``: the centreline as a line strip with the wire's radius (renders as a tube) [m]
 - ``/world/bob``: the bob's pose (Transform3D per frame); ``/world/bob/mesh``: its mesh (static)
 - ``/world/clamp``: the clamp block (static)
-- ``/plots/motion/displacement`` [m] and ``/plots/motion/twist`` [rad]
-- ``/plots/energy/<name>`` [J] for each energy; ``/plots/solver/newton_iterations``
-- ``/parameters``: the model's parameters and the run's settings (static Markdown)
+- ``/plots/motion/displacement`` [mm] and ``/plots/motion/twist`` [deg], from the static equilibrium
+- ``/plots/exchange/bouncing`` and ``/plots/exchange/twisting`` [mJ]: the energies that trade places,
+  those of the lumped model's uncoupled oscillators
+  (:func:`wilberviz.solver.studies.analysis.uncoupled_energies` of the bob's translational and
+  rotational kinetic energy with the loaded spring's stiffnesses k, delta, as the app plots them)
+- ``/plots/energy/<name>`` [mJ] for each energy; ``/plots/solver/newton_iterations``
+- ``/parameters``: the model's parameters, the run's settings and k, delta (static Markdown)
+
+The blueprint: the 3D view, its eye framing the whole pendulum from the clamp to the lowest point the
+bob can reach in the run (:func:`reach`), beside the views "displacement [mm] and twist [deg]",
+"bouncing and twisting energy [mJ]" and "energies [mJ]".
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
 import subprocess
 import sys
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from wilberviz.solver.studies.simulation import ENERGY_KEYS, Frame, RunSettings
+if TYPE_CHECKING:
+    from wilberviz.solver.pendulum.model import Tuning
+    from wilberviz.solver.studies.simulation import Frame, RunSettings
 
-from .meshes import SpringSampler, bob_mesh, quaternion_xyzw
+# the solver and the meshes are imported where a recording is written: replay starts without them
+# (importing the solver takes seconds)
 
 MOTION = ("displacement", "twist")
+EXCHANGE = ("bouncing", "twisting")
+# the app's colours (wilberviz/controls.py)
+COLORS = {"displacement": (31, 119, 180), "twist": (214, 39, 40), "bouncing": (11, 61, 145),
+          "twisting": (179, 0, 0)}
+VIEWS = ("displacement [mm] and twist [deg]", "bouncing and twisting energy [mJ]", "energies [mJ]")
+FOV_Y = math.radians(55.0)      # the vertical field of view of Rerun's 3D eye (re_view_spatial's default)
+CLAMP_HALF = (0.012, 0.012, 0.006)      # [m] half sizes of the clamp block, on top of the spring
 
 
-def blueprint() -> rrb.Blueprint:
-    """The 3D view beside the plots of displacement/twist and of the energies."""
+@dataclass(frozen=True)
+class Reach:
+    """Where the pendulum can be in a run [m]: the clamp's top, the lowest point of the bob, and the
+    radius around the vertical axis."""
+
+    top: float
+    bottom: float
+    radius: float
+
+    def eye(self, azimuth: float = math.radians(-60.0), elevation: float = math.radians(12.0),
+            margin: float = 1.15) -> rrb.EyeControls3D:
+        """An orbital eye on the middle of the span that sees all of it (``margin`` times its height)
+        with Rerun's vertical field of view."""
+        centre = np.array([0.0, 0.0, 0.5 * (self.top + self.bottom)])
+        half = 0.5 * (self.top - self.bottom) * margin
+        distance = half / math.tan(FOV_Y / 2) + self.radius
+        direction = np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth),
+                              math.sin(elevation)])
+        return rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=centre + distance * direction,
+                                 look_target=centre, eye_up=[0.0, 0.0, 1.0])
+
+
+def reach(model, settings: RunSettings, z_eq: float, alpha_eq: float, k: float, delta: float, bob: float) -> Reach:
+    """The span of the pendulum in the run of ``settings``: from the clamp's top down to the bob's
+    equilibrium less the largest bounce its start's energy allows, ``A = sqrt(dz^2 + delta/k da^2)``
+    for a start ``dz``, ``da`` from the equilibrium (all of the uncoupled energies in bouncing), less
+    the bob's own size ``bob`` (its mesh's largest distance from its centre)."""
+    from wilberviz.solver.pendulum.model import ALPHA, Z
+
+    if settings.start == "unloaded":
+        b0 = model.bob_coordinates(model.system.q0)
+        dz, da = b0[Z] - z_eq, b0[ALPHA] - alpha_eq
+    else:
+        dz, da = -settings.displacement, settings.twist
+    amplitude = math.sqrt(dz**2 + delta / k * da**2)
+    top = float(model.Q0[-1, 2]) + 2 * CLAMP_HALF[2]
+    radius = max(bob, model.params.spring.coil_radius + CLAMP_HALF[0])
+    return Reach(top=max(top, z_eq + amplitude + bob), bottom=z_eq - amplitude - bob, radius=radius)
+
+
+def blueprint(eye: rrb.EyeControls3D | None = None) -> rrb.Blueprint:
+    """The 3D view (with ``eye``) beside the plots of displacement/twist, of the bouncing and twisting
+    energy and of the energies."""
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="/world", name="Wilberforce pendulum"),
+            rrb.Spatial3DView(origin="/world", name="Wilberforce pendulum", eye_controls=eye),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="/plots/motion", name="displacement [m] and twist [rad]"),
-                rrb.TimeSeriesView(origin="/plots/energy", name="energies [J]"),
-                row_shares=[1, 1],
+                rrb.TimeSeriesView(origin="/plots/motion", name=VIEWS[0]),
+                rrb.TimeSeriesView(origin="/plots/exchange", name=VIEWS[1]),
+                rrb.TimeSeriesView(origin="/plots/energy", name=VIEWS[2]),
+                row_shares=[1, 1, 1],
             ),
             column_shares=[3, 2],
         ),
@@ -50,41 +113,65 @@ def blueprint() -> rrb.Blueprint:
 
 class RrdLogger:
     """Writes frames of a run to ``path``; usable as ``on_frame`` of
-    :func:`wilberviz.solver.studies.simulation.collect`."""
+    :func:`wilberviz.solver.studies.simulation.collect`.
 
-    def __init__(self, path: Path, model, settings: RunSettings, z_equilibrium: float, alpha_equilibrium: float = 0.0):
+    ``stiffness``: the loaded spring's :class:`~wilberviz.solver.pendulum.model.Tuning` (its k and
+    delta give the bouncing and twisting energies); computed here if not given (the static equilibrium
+    and four static solves, taken from the statics cache when they are there)."""
+
+    def __init__(self, path: Path, model, settings: RunSettings, z_equilibrium: float, alpha_equilibrium: float = 0.0,
+                 stiffness: Tuning | None = None):
+        from wilberviz.solver.pendulum.model import tuning
+
+        from .meshes import SpringSampler, bob_mesh
+
         self.path = Path(path)
+        self.tuning = stiffness if stiffness is not None else tuning(model, model.static_equilibrium())
+        self.k, self.delta = self.tuning.k, self.tuning.delta
+        self.z_eq, self.alpha_eq = z_equilibrium, alpha_equilibrium
+        self.mesh = bob_mesh(model.params.bob)
+        bob = float(np.max(np.linalg.norm(self.mesh.vertices, axis=1)))
+        self.reach = reach(model, settings, self.z_eq, self.alpha_eq, self.k, self.delta, bob)
         self.rec = rr.RecordingStream("wilberviz", recording_id=str(uuid.uuid4()))
-        self.rec.save(self.path, default_blueprint=blueprint())
+        self.rec.save(self.path, default_blueprint=blueprint(self.reach.eye()))
         self.sampler = SpringSampler(model.mesh)
         self.radius = model.params.spring.wire_diameter / 2
-        self.z_eq, self.alpha_eq = z_equilibrium, alpha_equilibrium
         self.frames = 0
         self._static(model, settings)
 
     def _static(self, model, settings: RunSettings) -> None:
+        from wilberviz.solver.studies.simulation import ENERGY_KEYS
+
         rec = self.rec
         rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        mesh = bob_mesh(model.params.bob)
+        mesh = self.mesh
         rec.log("/world/bob/mesh", rr.Mesh3D(vertex_positions=mesh.vertices.astype(np.float32),
                                              triangle_indices=mesh.faces.astype(np.uint32),
                                              vertex_normals=mesh.vertex_normals.astype(np.float32),
                                              vertex_colors=mesh.visual.vertex_colors[:, :3]), static=True)
         top = model.Q0[-1, 0:3]
-        rec.log("/world/clamp", rr.Boxes3D(centers=[[top[0], top[1], top[2] + 0.006]],
-                                           half_sizes=[[0.012, 0.012, 0.006]],
+        rec.log("/world/clamp", rr.Boxes3D(centers=[[top[0], top[1], top[2] + CLAMP_HALF[2]]], half_sizes=[CLAMP_HALF],
                                            colors=[(90, 90, 100)], fill_mode="solid"), static=True)
-        colors = {"displacement": (31, 119, 180), "twist": (214, 39, 40)}
-        for name in MOTION:
-            rec.log(f"/plots/motion/{name}", rr.SeriesLines(colors=[colors[name]], names=[name]), static=True)
+        for name, unit in zip(MOTION, ("mm", "deg")):
+            rec.log(f"/plots/motion/{name}", rr.SeriesLines(colors=[COLORS[name]], names=[f"{name} [{unit}]"],
+                                                            widths=[2.0]), static=True)
+        for name in EXCHANGE:
+            rec.log(f"/plots/exchange/{name}", rr.SeriesLines(colors=[COLORS[name]], names=[f"{name} [mJ]"],
+                                                              widths=[3.0]), static=True)
         for name in ENERGY_KEYS:
-            rec.log(f"/plots/energy/{name}", rr.SeriesLines(names=[name]), static=True)
+            rec.log(f"/plots/energy/{name}", rr.SeriesLines(names=[f"{name} [mJ]"]), static=True)
         rec.log("/plots/solver/newton_iterations", rr.SeriesLines(names=["Newton iterations"]), static=True)
-        doc = {"parameters (SI)": model.params.to_dict(), "run": settings.__dict__}
+        doc = {"parameters (SI)": model.params.to_dict(), "run": settings.__dict__,
+               "loaded spring's stiffnesses": {"k [N/m]": self.k, "delta [N m/rad]": self.delta}}
         rec.log("/parameters", rr.TextDocument("```json\n" + json.dumps(doc, indent=2) + "\n```",
                                                media_type=rr.MediaType.MARKDOWN), static=True)
 
     def __call__(self, frame: Frame) -> None:
+        from wilberviz.solver.studies.analysis import uncoupled_energies
+        from wilberviz.solver.studies.simulation import ENERGY_KEYS
+
+        from .meshes import quaternion_xyzw
+
         rec = self.rec
         rec.set_time("sim_time", duration=frame.t)
         r, _ = self.sampler(frame.spring)
@@ -92,10 +179,15 @@ class RrdLogger:
         x, y, z, a, b, g = frame.bob
         pose = rr.Transform3D(translation=[x, y, z], quaternion=rr.Quaternion(xyzw=quaternion_xyzw(a, b, g)))
         rec.log("/world/bob", pose)
-        rec.log("/plots/motion/displacement", rr.Scalars(z - self.z_eq))
-        rec.log("/plots/motion/twist", rr.Scalars(a - self.alpha_eq))
+        dz, da = z - self.z_eq, a - self.alpha_eq
+        E = frame.energies
+        rec.log("/plots/motion/displacement", rr.Scalars(dz * 1e3))
+        rec.log("/plots/motion/twist", rr.Scalars(np.degrees(da)))
+        for name, value in zip(EXCHANGE, uncoupled_energies(dz, da, self.k, self.delta, E["E_kin_trans"],
+                                                             E["E_kin_rot"])):
+            rec.log(f"/plots/exchange/{name}", rr.Scalars(value * 1e3))
         for name in ENERGY_KEYS:
-            rec.log(f"/plots/energy/{name}", rr.Scalars(frame.energies[name]))
+            rec.log(f"/plots/energy/{name}", rr.Scalars(E[name] * 1e3))
         rec.log("/plots/solver/newton_iterations", rr.Scalars(float(frame.newton_iterations)))
         self.frames += 1
 
