@@ -1,9 +1,10 @@
 """Recording runs to .rrd with Rerun: read back with Rerun's own reader (the plots in the app's units,
-the blueprint's views and eye); Ctrl-C; bad output paths."""
+the blueprint's views and eye); Ctrl-C; bad output paths; replay's checks of its file and ports."""
 
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from wilberviz.record import RrdLogger, rerun_executable
+from wilberviz.record import RrdLogger, check_port, check_recording, rerun_executable
 from wilberviz.solver.pendulum.model import Pendulum, tuning
 from wilberviz.solver.studies.analysis import uncoupled_energies
 from wilberviz.solver.studies.simulation import ENERGY_KEYS, Run, RunSettings, collect
@@ -184,3 +185,109 @@ def test_bad_output_path_fails_at_once(tmp_path, target, words):
     assert len(lines) == 1 and words in lines[0] and "--out" in lines[0]
     assert "recording" not in r.stderr              # no simulation ran
 
+
+def test_replay_checks_its_file_and_ports(tmp_path, recorded):
+    """The checks replay makes before it starts a viewer (their command-line starts: the tests below)."""
+    text, csv = tmp_path / "notes.rrd", tmp_path / "run.csv"
+    text.write_text("not a recording\n")
+    csv.write_text("t,x,y,z,alpha,beta,gamma\n0,0,0,-0.0255,0,0,0\n")
+    for bad in (text, csv, tmp_path / "empty.rrd"):
+        bad.touch()
+        problem = check_recording(bad)
+        assert problem and str(bad) in problem and "not a Rerun recording" in problem
+    assert check_recording(recorded[0]) is None
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        assert check_port("--port", port) == f"--port {port}: 127.0.0.1:{port} is busy; choose another"
+    assert check_port("--port", port) is None                 # free again
+    assert check_port("--grpc-port", 0) == "--grpc-port 0 is out of range: must lie in [1, 65535]"
+    assert check_port("--port", 65536) == "--port 65536 is out of range: must lie in [1, 65535]"
+
+
+def replay_cli(*args: str, timeout: float = 60) -> tuple[int, str, str]:
+    """`wilberviz replay ARGS` in its own process group, killed as a whole after ``timeout`` s."""
+    proc = subprocess.Popen([sys.executable, "-m", "wilberviz.cli", "replay", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=ENV, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        pytest.fail(f"replay {' '.join(args)} still ran after {timeout} s:\n{out}\n{err}")
+    return proc.returncode, out, err
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow          # command-line starts: the whole suite checks them
+def test_replay_of_a_file_that_is_not_a_recording_fails_before_any_viewer(tmp_path):
+    for bad, content in (("notes.rrd", "some text\n"), ("run.csv", "t,x,y,z\n0,0,0,-0.0255\n")):
+        path = tmp_path / bad
+        path.write_text(content)
+        code, out, err = replay_cli(str(path), "--web", "--port", str(free_port()))
+        assert code == 2, err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and str(path) in lines[0] and "not a Rerun recording" in lines[0], err
+        assert "Rerun web viewer" not in out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("option", ["--port", "--grpc-port"])
+def test_replay_on_a_busy_port_fails_naming_it(recorded, option):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        other = ("--port", str(free_port())) if option == "--grpc-port" else ()
+        code, out, err = replay_cli(str(recorded[0]), "--web", option, str(port), *other)
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert lines == [f"error: {option} {port}: 127.0.0.1:{port} is busy; choose another"], err
+    assert "Rerun web viewer" not in out
+
+
+def group_cpu_seconds(pgid: int) -> float:
+    """User + system CPU time of the live processes in process group ``pgid`` [s]."""
+    total = 0
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid:
+            total += int(fields[11]) + int(fields[12])
+    return total / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.slow
+def test_a_serving_replay_sleeps(recorded):
+    """Served from a file, Rerun 0.46's gRPC server spins a core; replay feeds it the file on stdin, kept
+    open, and then it waits without using the CPU."""
+    proc = subprocess.Popen([sys.executable, "-m", "wilberviz.cli", "replay", str(recorded[0]), "--web", "--port",
+                             str(free_port())], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV,
+                            start_new_session=True)
+    try:
+        lines = []                            # Rerun's first run on a machine prints a greeting first
+        while not (lines and "Rerun web viewer:" in lines[-1]) and len(lines) < 100:
+            lines.append(proc.stdout.readline())
+            assert lines[-1], "replay ended:\n" + "".join(lines)
+        assert "Rerun web viewer: http://127.0.0.1:" in lines[-1] and "%2Fproxy" in lines[-1], lines[-1]
+        time.sleep(1.0)                       # the file read in
+        before = group_cpu_seconds(proc.pid)
+        time.sleep(3.0)
+        used = group_cpu_seconds(proc.pid) - before
+        assert used < 0.3, f"the serving replay used {used:.2f} s of CPU in 3 s"
+    finally:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            assert proc.wait(timeout=20) == 130
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()

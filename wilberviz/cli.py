@@ -306,14 +306,17 @@ def record(
 def replay(
     path: Path = typer.Argument(..., help="A .rrd file written by wilberviz record."),
     web: bool = typer.Option(False, "--web", help="Serve Rerun's web viewer on loopback instead of the native one."),
-    port: int = typer.Option(9090, "--port", help="Web viewer port (with --web)."),
+    port: int = typer.Option(9090, "--port", help="Web viewer port, 1 to 65535 (with --web)."),
+    grpc_port: int | None = typer.Option(None, "--grpc-port", show_default=False,
+                                         help="Port of the viewer's gRPC proxy that serves the recording, 1 to "
+                                              "65535 (with --web; default: a free one)."),
 ) -> None:
-    """Open a recording in the Rerun viewer."""
+    """Open a recording in the Rerun viewer; with --web, print the URL that opens it in a browser."""
     if not path.is_file():
         fail(f"{path}: no such file")
     from .record import replay as _replay
 
-    raise typer.Exit(_replay(path, web, port))
+    raise typer.Exit(_replay(path, web, port, grpc_port))
 
 
 @app.command()

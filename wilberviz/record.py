@@ -16,21 +16,29 @@ Layout on the timeline ``sim_time`` (seconds); the plots in the app's units (mm,
 The blueprint: the 3D view, its eye framing the whole pendulum from the clamp to the lowest point the
 bob can reach in the run (:func:`reach`), beside the views "displacement [mm] and twist [deg]",
 "bouncing and twisting energy [mJ]" and "energies [mJ]".
+
+:func:`replay` checks the file (Rerun's header) and the ports before it starts the viewer; the web
+viewer's URL it prints opens the recording (Rerun's ``?url=`` parameter naming its gRPC proxy).
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
+import threading
+import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
+from urllib.parse import quote
 
 import numpy as np
 import rerun as rr
@@ -40,8 +48,8 @@ if TYPE_CHECKING:
     from wilberviz.solver.pendulum.model import Tuning
     from wilberviz.solver.studies.simulation import Frame, RunSettings
 
-# the solver and the meshes are imported where a recording is written: replay starts without them
-# (importing the solver takes seconds)
+# the solver and the meshes are imported where a recording is written: replay and its checks start
+# without them (importing the solver takes seconds)
 
 MOTION = ("displacement", "twist")
 EXCHANGE = ("bouncing", "twisting")
@@ -51,6 +59,7 @@ COLORS = {"displacement": (31, 119, 180), "twist": (214, 39, 40), "bouncing": (1
 VIEWS = ("displacement [mm] and twist [deg]", "bouncing and twisting energy [mJ]", "energies [mJ]")
 FOV_Y = math.radians(55.0)      # the vertical field of view of Rerun's 3D eye (re_view_spatial's default)
 CLAMP_HALF = (0.012, 0.012, 0.006)      # [m] half sizes of the clamp block, on top of the spring
+RRD_MAGIC = b"RRF2"             # the first bytes of an .rrd file (Rerun's encoding, as rerun-sdk 0.46 writes it)
 
 
 @dataclass(frozen=True)
@@ -223,39 +232,148 @@ def rerun_executable() -> str | None:
     return str(cand) if cand.exists() else None
 
 
-def replay(path: Path, web: bool, port: int = 9090, grpc_port: int = 9877) -> int:
+def check_recording(path: Path) -> str | None:
+    """Why ``path`` is not a Rerun recording that the viewer can open (one line), or None: the file
+    must begin with Rerun's header (``rerun rrd verify`` accepts any file without it)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(RRD_MAGIC))
+    except OSError as exc:
+        return f"{path}: cannot read it ({exc.strerror})"
+    if head != RRD_MAGIC:
+        return (f"{path} is not a Rerun recording: an .rrd file begins with {RRD_MAGIC.decode()} "
+                "(wilberviz record writes one)")
+    return None
+
+
+PORT_RANGE = (1, 65535)
+
+
+def check_port(option: str, port: int) -> str | None:
+    """Why ``port`` cannot be listened on at 127.0.0.1 (one line naming ``option``), or None."""
+    lo, hi = PORT_RANGE
+    if not lo <= port <= hi:
+        return f"{option} {port} is out of range: must lie in [{lo}, {hi}]"
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)      # as Rust's listeners (Rerun's) do
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                return f"{option} {port}: 127.0.0.1:{port} is busy; choose another"
+            return f"{option} {port}: cannot listen on 127.0.0.1:{port} ({exc.strerror}); choose another"
+    return None
+
+
+def free_port(avoid: int | None = None) -> int:
+    """A port that is free on 127.0.0.1 now (the system's choice), other than ``avoid``."""
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        if port != avoid:
+            return port
+
+
+def viewer_url(port: int, grpc_port: int) -> str:
+    """The web viewer's page that opens the recording served by the gRPC proxy on ``grpc_port``."""
+    return f"http://127.0.0.1:{port}/?url=" + quote(f"rerun+http://127.0.0.1:{grpc_port}/proxy", safe="")
+
+
+def _listening(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
+def replay(path: Path, web: bool, port: int = 9090, grpc_port: int | None = None, ready_timeout: float = 60.0) -> int:
     """Open ``path`` in Rerun's viewer (native, or the web viewer on loopback); returns the exit code.
 
-    The viewer runs in its own process group, which Ctrl-C (or SIGTERM) stops as a whole.
+    The file and, with ``web``, the ports are checked first: a file that is not an .rrd, a port out
+    of range or busy is one line on stderr and exit code 2, before any viewer starts. The web viewer
+    serves its page on ``port`` and the recording from its gRPC proxy on ``grpc_port`` (a free one if
+    None); the URL that opens the recording is printed once both listen. The viewer runs in its own
+    process group, which Ctrl-C (or SIGTERM) stops as a whole.
     """
+    def fail(message: str, code: int = 2) -> int:
+        print(f"error: {message}", file=sys.stderr, flush=True)
+        return code
+
+    problem = check_recording(path)
+    if problem:
+        return fail(problem)
     exe = rerun_executable()
     if exe is None:
-        print("error: the rerun executable is missing (it comes with rerun-sdk)", file=sys.stderr)
-        return 2
+        return fail("the rerun executable is missing (it comes with rerun-sdk)")
     if web:
-        cmd = [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(grpc_port),
-               str(path)]
-        print(f"Rerun web viewer: http://127.0.0.1:{port}  (Ctrl-C stops it)", flush=True)
+        problem = check_port("--port", port)
+        if problem is None and grpc_port is not None:
+            problem = (f"--grpc-port {grpc_port}: the same as --port; choose another" if grpc_port == port
+                       else check_port("--grpc-port", grpc_port))
+        if problem:
+            return fail(problem)
+        grpc = grpc_port if grpc_port is not None else free_port(avoid=port)
+        # the recording goes in on stdin ("-"), and stdin stays open while the viewer serves: once the
+        # source of a served file ends, Rerun 0.46's gRPC server spins a core polling it (busy loop in
+        # re_grpc_server's receiver set); with an open source it sleeps
+        cmd = [exe, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(grpc), "-"]
     else:
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and sys.platform.startswith("linux"):
-            print("error: no display for the native viewer; use --web to open it in a browser", file=sys.stderr)
-            return 2
+            return fail("no display for the native viewer; use --web to open it in a browser")
         cmd = [exe, str(path)]
-    proc = subprocess.Popen(cmd, start_new_session=True)
 
     def on_term(signum, frame):
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, on_term)
+    proc = subprocess.Popen(cmd, start_new_session=True, stdin=subprocess.PIPE if web else None)
     try:
+        if web:
+            threading.Thread(target=_feed, args=(path, proc.stdin), daemon=True).start()
+            deadline = time.monotonic() + ready_timeout
+            while not (_listening(grpc) and _listening(port)):
+                if proc.poll() is not None:
+                    return fail(f"Rerun's web viewer stopped before serving {path} (exit code {proc.returncode})",
+                                proc.returncode or 1)
+                if time.monotonic() > deadline:
+                    _stop(proc)
+                    return fail(f"Rerun's web viewer did not listen on ports {port} and {grpc} within "
+                                f"{ready_timeout:.0f} s", 1)
+                time.sleep(0.1)
+            print(f"Rerun web viewer: {viewer_url(port, grpc)}  (Ctrl-C stops it)", flush=True)
         return proc.wait()
     except KeyboardInterrupt:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+        _stop(proc)
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if proc.stdin is not None:
+            try:
+                proc.stdin.close()
+            except OSError:
+                pass
+
+
+def _feed(path: Path, pipe) -> None:
+    """Write the file into the viewer's stdin and leave the pipe open (see :func:`replay`)."""
+    try:
+        with open(path, "rb") as f:
+            while chunk := f.read(1 << 20):
+                pipe.write(chunk)
+        pipe.flush()
+    except (BrokenPipeError, ValueError, OSError):       # the viewer stopped
+        pass
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """Stop the viewer's process group: SIGINT, then SIGKILL after 5 s."""
+    try:
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    except ProcessLookupError:
+        proc.wait()
