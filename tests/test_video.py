@@ -13,7 +13,8 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from wilberviz.cli import app
-from wilberviz.video import GIF_MAX_FRAMES, PANEL_3D
+from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.video import GIF_MAX_FRAMES, PANEL_3D, load_npz, load_rrd, statics
 
 
 def video_cli(*args):
@@ -131,6 +132,59 @@ def test_gif_of_a_short_clip(run2, tmp_path):
         later = np.asarray(im.convert("RGB"))
     assert spring_pixels(first) > 300 and nut_pixels(first) > 40
     assert lowest_row(first) - lowest_row(later) > 5      # t = 0 low, t = 0.5 s near the top of the bounce
+
+
+def write_earlier_recording(path, npz, params):
+    """The run of simulate's ``npz`` as an earlier ``wilberviz record`` logged it: the motion in m and
+    rad and the energies in J, no bouncing and twisting energies (no /plots/exchange)."""
+    import json
+    import uuid
+
+    import rerun as rr
+
+    from wilberviz.meshes import SpringSampler, bob_mesh, quaternion_xyzw
+    from wilberviz.solver.discretization.bspline import Mesh
+    from wilberviz.solver.studies.simulation import STEP_COLUMNS
+
+    eq = statics(params)
+    with np.load(npz) as f:
+        steps, frame_steps, springs = f["steps"], f["frame_steps"], f["spring_frames"]
+    col = {name: steps[:, i] for i, name in enumerate(STEP_COLUMNS)}
+    sampler = SpringSampler(Mesh(params.discretization.elements, params.discretization.degree))
+    rec = rr.RecordingStream("wilberviz", recording_id=str(uuid.uuid4()))
+    rec.save(path)
+    mesh = bob_mesh(params.bob)
+    rec.log("/world/bob/mesh", rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.faces,
+                                         vertex_normals=mesh.vertex_normals,
+                                         vertex_colors=mesh.visual.vertex_colors[:, :3]), static=True)
+    doc = {"parameters (SI)": params.to_dict(), "run": {}}
+    rec.log("/parameters", rr.TextDocument("```json\n" + json.dumps(doc) + "\n```",
+                                           media_type=rr.MediaType.MARKDOWN), static=True)
+    for k, cp in zip(frame_steps, springs):
+        x, y, z, a, b, g = steps[k, 1:7]
+        rec.set_time("sim_time", duration=col["t"][k])
+        r, _ = sampler(cp)
+        rec.log("/world/spring", rr.LineStrips3D([r.astype(np.float32)], radii=[5e-4]))
+        pose = rr.Transform3D(translation=[x, y, z], quaternion=rr.Quaternion(xyzw=quaternion_xyzw(a, b, g)))
+        rec.log("/world/bob", pose)
+        rec.log("/plots/motion/displacement", rr.Scalars(z - eq.z))
+        rec.log("/plots/motion/twist", rr.Scalars(a - eq.alpha))
+        for name in ("E_kin_trans", "E_kin_rot"):
+            rec.log(f"/plots/energy/{name}", rr.Scalars(col[name][k]))
+    rec.flush()
+    rec.disconnect()
+
+
+@pytest.mark.slow
+def test_a_recording_of_an_earlier_record_gets_its_energies_from_its_parameters(run2, tmp_path):
+    params = Parameters()
+    write_earlier_recording(tmp_path / "earlier.rrd", run2 / "run.npz", params)
+    earlier, simulated = load_rrd(tmp_path / "earlier.rrd"), load_npz(run2 / "run.npz", params)
+    for name in ("bouncing", "twisting", "displacement", "twist"):
+        expected = np.interp(earlier.series_t, simulated.series_t, getattr(simulated, name))
+        assert np.allclose(getattr(earlier, name), expected, rtol=1e-6, atol=1e-9), name
+    assert np.max(earlier.bouncing) > 1e-3 and np.max(earlier.twisting) > 3e-4     # [J] the exchange, not zeros
+    assert len(earlier.times) == len(simulated.times) and earlier.caption == "e = 7.75 mm"
 
 
 def one_line_error(r, *parts):

@@ -19,7 +19,10 @@ A run is either
   different nut position is not;
 - a ``.rrd`` of ``wilberviz record`` (:mod:`wilberviz.record`), which holds all it shows: the centreline
   (the tube around it in a frame that follows the wire, the directors are not logged; a round wire
-  looks the same), the bob's mesh and poses, the energies and the motion as logged, and the parameters.
+  looks the same), the bob's mesh and poses, the motion and the bouncing and twisting energies as
+  logged, and the parameters. A recording of an earlier ``record``, without the energies
+  ``/plots/exchange`` (and its series in SI units), has them computed from its logged kinetic energies
+  with the k, delta of its parameters.
 
 Frames at times between the stored ones are interpolated linearly (control points or centreline, the
 bob's position and Cardan angles or quaternion). The frames are drawn by a small z-buffer rasterizer
@@ -31,6 +34,7 @@ Pillow.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -46,7 +50,7 @@ import numpy as np
 import typer
 from numba import njit
 
-from wilberviz.solver.pendulum.params import Parameters
+from wilberviz.solver.pendulum.params import ParameterError, Parameters
 
 from .options import ConfigOpt, ElemOpt
 
@@ -166,9 +170,6 @@ def load_npz(path: Path, params: Parameters) -> Footage:
         raise VideoError(f"RUN {path}: holds no spring frames")
 
     from wilberviz.solver.discretization.bspline import Mesh
-    from wilberviz.solver.pendulum.model import ALPHA, Pendulum, Z, tuning
-    from wilberviz.solver.solvers.statics import ConvergenceError
-    from wilberviz.solver.studies.analysis import uncoupled_energies
 
     from .meshes import SpringSampler, bob_parts, quaternion_xyzw
 
@@ -177,21 +178,14 @@ def load_npz(path: Path, params: Parameters) -> Footage:
     if sampler.B.shape[1] != frames.shape[1]:
         raise VideoError(f"RUN {path}: its spring has {frames.shape[1]} control points, the model's "
                          f"{sampler.B.shape[1]}: pass the --config and --elements it was simulated with")
-    model = Pendulum(params)
-    try:
-        eq = model.static_equilibrium()
-    except ConvergenceError as exc:
-        raise VideoError(f"static equilibrium failed: {exc}") from None
-    q_eq = model.bob_coordinates(eq.q)
-    z_eq, alpha_eq = float(data["z_equilibrium"]), float(q_eq[ALPHA])
-    if abs(q_eq[Z] - z_eq) > 1e-6:
+    eq = statics(params)
+    z_eq = float(data["z_equilibrium"])
+    if abs(eq.z - z_eq) > 1e-6:
         raise VideoError(f"RUN {path}: its static equilibrium lies at z = {z_eq * 1e3:.3f} mm, the model's at "
-                         f"{q_eq[Z] * 1e3:.3f} mm: pass the --config it was simulated with")
-    tune = tuning(model, eq)
-
+                         f"{eq.z * 1e3:.3f} mm: pass the --config it was simulated with")
     col = {name: steps[:, i] for i, name in enumerate(STEP_COLUMNS)}
-    dz, da = col["z"] - z_eq, col["alpha"] - alpha_eq
-    E_b, E_t = uncoupled_energies(dz, da, tune.k, tune.delta, col["E_kin_trans"], col["E_kin_rot"])
+    dz, da = col["z"] - z_eq, col["alpha"] - eq.alpha
+    E_b, E_t = exchange_energies(params, dz, da, col["E_kin_trans"], col["E_kin_rot"])
     at = steps[fsteps]
     pose = at[:, 1:7]
     quats = np.array([quaternion_xyzw(a, b, g) for a, b, g in pose[:, 3:6]])
@@ -288,9 +282,6 @@ def load_rrd(path: Path) -> Footage:
     missing = [what for entity, what in need.items() if entity not in cols]
     if missing:
         raise VideoError(f"RUN {path}: not a recording of wilberviz record (no {', '.join(missing)})")
-    if "/plots/exchange/bouncing" not in cols or "/plots/exchange/twisting" not in cols:
-        raise VideoError(f"RUN {path}: holds no bouncing and twisting energies (/plots/exchange; an older "
-                         "wilberviz record): record the run again")
     t_s, strips = _timed(cols["/world/spring"], "LineStrips3D:strips")
     t_b, trans = _timed(cols["/world/bob"], "Transform3D:translation")
     t_q, quats = _timed(cols["/world/bob"], "Transform3D:quaternion")
@@ -303,18 +294,41 @@ def load_rrd(path: Path) -> Footage:
         quat = np.column_stack([np.interp(t_s, t_q, quat[:, i]) for i in range(4)])
         quat /= np.linalg.norm(quat, axis=1, keepdims=True)
 
+    params = None
+    text = _static(cols.get("/parameters", []), "TextDocument:text")
+    if text:
+        try:
+            doc = json.loads(text[0].strip().removeprefix("```json").removesuffix("```"))
+            params = Parameters().with_values(**doc["parameters (SI)"])
+        except (ValueError, KeyError, TypeError, ParameterError):
+            pass
+    exchange = "/plots/exchange/bouncing" in cols and "/plots/exchange/twisting" in cols
+    names = {"displacement": "/plots/motion/displacement", "twist": "/plots/motion/twist"}
+    names.update({"bouncing": "/plots/exchange/bouncing", "twisting": "/plots/exchange/twisting"} if exchange else
+                 {"E_kin_trans": "/plots/energy/E_kin_trans", "E_kin_rot": "/plots/energy/E_kin_rot"})
     series = {}
-    for name, entity in (("bouncing", "/plots/exchange/bouncing"), ("twisting", "/plots/exchange/twisting"),
-                         ("displacement", "/plots/motion/displacement"), ("twist", "/plots/motion/twist")):
+    for name, entity in names.items():
+        if entity not in cols:
+            raise VideoError(f"RUN {path}: not a recording of wilberviz record (no {entity})")
         t, v = _timed(cols[entity], "Scalars:scalars")
         series[name] = (t, np.array([x[0] for x in v], float))
-    t_e = series["bouncing"][0]
+    t_e = series["displacement"][0]
     if not len(t_e):
-        raise VideoError(f"RUN {path}: holds no energies")
+        raise VideoError(f"RUN {path}: holds no series of the motion")
 
-    def on(name, scale):
+    def on(name, scale=1.0):
         t, v = series[name]
         return np.interp(t_e, t, v) * scale
+
+    if exchange:            # the app's units: mm, deg, mJ
+        dz, da = on("displacement", 1e-3), on("twist", math.pi / 180)
+        E_b, E_t = on("bouncing", 1e-3), on("twisting", 1e-3)
+    else:                   # recorded before the energies that trade places were logged: SI, and k, delta here
+        if params is None:
+            raise VideoError(f"RUN {path}: holds neither the bouncing and twisting energies nor the parameters "
+                             "that give them: record the run again")
+        dz, da = on("displacement"), on("twist")
+        E_b, E_t = exchange_energies(params, dz, da, on("E_kin_trans"), on("E_kin_rot"))
 
     mesh = cols["/world/bob/mesh"]
     verts = np.array(_static(mesh, "Mesh3D:vertex_positions"), float)
@@ -325,23 +339,55 @@ def load_rrd(path: Path) -> Footage:
 
     radii = _static(cols["/world/spring"], "LineStrips3D:radii")
     radius = float(radii[0]) if radii else 5e-4
-    top, caption = float(np.max(spring[0][:, 2])), ""
+    top = float(np.max(spring[0][:, 2]))
     if "/world/clamp" in cols:
         c, h = _static(cols["/world/clamp"], "Boxes3D:centers"), _static(cols["/world/clamp"], "Boxes3D:half_sizes")
         if c and h:
             top = float(c[0][2] - h[0][2])
-    text = _static(cols.get("/parameters", []), "TextDocument:text")
-    if text:
-        try:
-            doc = json.loads(text[0].strip().removeprefix("```json").removesuffix("```"))
-            caption = f"e = {doc['parameters (SI)']['bob']['eccentricity'] * 1e3:.2f} mm"
-        except (ValueError, KeyError, TypeError):
-            pass
+    caption = f"e = {params.bob.eccentricity * 1e3:.2f} mm" if params is not None else ""
     return Footage(source=path, times=t_s, spring=spring, basis=None, bob_position=pos, bob_quaternion=quat,
-                   bob_vertices=bv, bob_faces=bf, bob_normals=bn, bob_colors=bc, series_t=t_e,
-                   bouncing=series["bouncing"][1] * 1e-3, twisting=series["twisting"][1] * 1e-3,
-                   displacement=on("displacement", 1e-3), twist=on("twist", math.pi / 180), top=top,
-                   wire_radius=radius, span=(float(t_s[0]), float(t_s[-1])), caption=caption)
+                   bob_vertices=bv, bob_faces=bf, bob_normals=bn, bob_colors=bc, series_t=t_e, bouncing=E_b,
+                   twisting=E_t, displacement=dz, twist=da, top=top, wire_radius=radius,
+                   span=(float(t_s[0]), float(t_s[-1])), caption=caption)
+
+
+def exchange_energies(params: Parameters, dz, da, kinetic_z, kinetic_theta):
+    """The bouncing and twisting energies [J] of a motion ``dz`` [m], ``da`` [rad] from the static
+    equilibrium with the bob's translational and rotational kinetic energies [J], with the loaded
+    spring's k and delta of ``params`` (its static equilibrium and tangent stiffnesses), as the app plots
+    them (:func:`wilberviz.solver.studies.analysis.uncoupled_energies`)."""
+    from wilberviz.solver.studies.analysis import uncoupled_energies
+
+    s = statics(params)
+    return uncoupled_energies(dz, da, s.k, s.delta, kinetic_z, kinetic_theta)
+
+
+@dataclass(frozen=True)
+class Statics:
+    """The bob's height z [m] and twist alpha [rad] at the static equilibrium of a pendulum, and its
+    loaded spring's tangent stiffnesses k [N/m] and delta [N m/rad]."""
+
+    z: float
+    alpha: float
+    k: float
+    delta: float
+
+
+@functools.lru_cache(maxsize=4)
+def statics(params: Parameters) -> Statics:
+    """:class:`Statics` of ``params`` (the model, its static equilibrium and the tuning's four static
+    solves: seconds, unless the disk cache of static solutions has them; kept for the process)."""
+    from wilberviz.solver.pendulum.model import ALPHA, Pendulum, Z, tuning
+    from wilberviz.solver.solvers.statics import ConvergenceError
+
+    model = Pendulum(params)
+    try:
+        eq = model.static_equilibrium()
+        tune = tuning(model, eq)
+    except ConvergenceError as exc:
+        raise VideoError(f"static equilibrium failed: {exc}") from None
+    q = model.bob_coordinates(eq.q)
+    return Statics(z=float(q[Z]), alpha=float(q[ALPHA]), k=tune.k, delta=tune.delta)
 
 
 # -- geometry ---------------------------------------------------------------------------------------
