@@ -252,17 +252,23 @@ def test_replay_on_a_busy_port_fails_naming_it(recorded, option):
     assert "Rerun web viewer" not in out
 
 
-def group_cpu_seconds(pgid: int) -> float:
-    """User + system CPU time of the live processes in process group ``pgid`` [s]."""
-    total = 0
+def tree_cpu_seconds(root: int) -> float:
+    """User + system CPU time of the live process ``root`` and its descendants [s] (replay starts the
+    viewer in a process group of its own)."""
+    stats = {}
     for pid in filter(str.isdigit, os.listdir("/proc")):
         try:
             fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        if int(fields[2]) == pgid:
-            total += int(fields[11]) + int(fields[12])
-    return total / os.sysconf("SC_CLK_TCK")
+        stats[int(pid)] = (int(fields[1]), int(fields[11]) + int(fields[12]))      # ppid, utime + stime
+
+    def descends(pid: int) -> bool:
+        while pid in stats and pid != root:
+            pid = stats[pid][0]
+        return pid == root
+
+    return sum(ticks for pid, (_, ticks) in stats.items() if descends(pid)) / os.sysconf("SC_CLK_TCK")
 
 
 @pytest.mark.slow
@@ -279,9 +285,9 @@ def test_a_serving_replay_sleeps(recorded):
             assert lines[-1], "replay ended:\n" + "".join(lines)
         assert "Rerun web viewer: http://127.0.0.1:" in lines[-1] and "%2Fproxy" in lines[-1], lines[-1]
         time.sleep(1.0)                       # the file read in
-        before = group_cpu_seconds(proc.pid)
+        before = tree_cpu_seconds(proc.pid)
         time.sleep(3.0)
-        used = group_cpu_seconds(proc.pid) - before
+        used = tree_cpu_seconds(proc.pid) - before
         assert used < 0.3, f"the serving replay used {used:.2f} s of CPU in 3 s"
     finally:
         os.killpg(proc.pid, signal.SIGINT)
