@@ -1,6 +1,7 @@
 """The live pipeline of `wilberviz serve` without a browser: the worker, the playback clock, restarts,
 failures and the server's lifetime (the server's own handles, no websocket)."""
 
+import math
 import re
 import socket
 import subprocess
@@ -314,3 +315,195 @@ def test_the_status_line_tells_the_speed_achieved_and_the_time_banked_while_paus
         assert float(m.group(1)) == pytest.approx(app.session.buffered(), abs=1.0) and float(m.group(1)) > 0.3
     finally:
         app.stop()
+
+
+# -- issue 18: the timeline, the scenes, the phase portrait, the coils that pass through each other ----------------
+@pytest.mark.slow
+def test_the_timeline_keeps_the_run_for_scrubbing_and_a_failed_step_keeps_it(statics, monkeypatch):
+    from dataclasses import replace
+
+    from wilberviz.live import AHEAD, BEHIND, Timeline, timeline_capacity
+    from wilberviz.player import Recorder
+
+    original = GeneralizedAlpha.step
+
+    def failing(self, st):
+        if st.t >= 1.0:
+            raise StepError(st.t + self.dt, 3.5, self.dt, "Newton did not converge")
+        return original(self, st)
+
+    monkeypatch.setattr(GeneralizedAlpha, "step", failing)
+    live = LiveSettings(eccentricity=PARAMS.bob.eccentricity)
+    s = LiveSession(PARAMS, live, statics)
+    try:
+        s.set_rate(4.0)
+        played = []
+        deadline = time.monotonic() + 60
+        while not (s.worker.status == "failed" and played and played[-1].t >= s.worker.t_computed) \
+                and time.monotonic() < deadline:
+            played += s.advance(0.05)[1]
+            time.sleep(0.05)
+        assert s.worker.status == "failed" and "time step failed at t = 1" in s.worker.error
+        tl = s.timeline
+        assert tl.has_start and tl.span() == (0.0, played[-1].t), "the failed run's frames are not all kept"
+        by_t = {round(f.t, 9): f for f in played}
+        # scrub back: the frame at that time, as it was played
+        t = s.seek(0.5)
+        gen, frames = s.advance(0.05)
+        assert len(frames) == 1 and frames[0].t == t and abs(t - 0.5) <= live.frame_interval / 2
+        assert np.array_equal(frames[0].bob, by_t[round(t, 9)].bob)
+        assert np.abs(frames[0].spring - by_t[round(t, 9)].spring).max() < 1e-6, "float32 keeps the spring to 1 um"
+        # a frame back and forward pauses; jump to the start
+        assert s.step_frames(-1) == pytest.approx(t - live.frame_interval) and not s.playing
+        assert s.advance(0.05)[1][0].t == pytest.approx(t - live.frame_interval)
+        assert s.step_frames(+1) == t
+        assert s.advance(0.05)[1] and s.advance(0.05)[1] == [], "a paused clock handed over frames"
+        assert s.seek(-math.inf) == 0.0 and s.advance(0.05)[1][0].step == 0
+        # played on from there: every frame again, in order, up to the failure and no further
+        s.playing = True
+        again = []
+        for _ in range(40):
+            again += s.advance(0.05)[1]
+        tt = np.array([f.t for f in again])
+        assert np.allclose(np.diff(tt), live.frame_interval) and tt[-1] == played[-1].t
+        # record from the start of the run: the frames kept so far, each once, in order, up to the clock
+        written = []
+        rec = Recorder(written.append, s, s.worker, -math.inf)
+        rec.start()
+        logger = rec.finish()
+        assert logger == written.append
+        assert [f.t for f in written] == [0.0] + [f.t for f in again], "not each frame once, from the start"
+    finally:
+        s.stop()
+    # memory: the ring holds BEHIND s before the clock and AHEAD after it; 6.4 kB a frame at 128 elements
+    cap = timeline_capacity(live, AHEAD)
+    assert cap * live.frame_interval >= BEHIND + AHEAD
+    ring = Timeline(cap)
+    ring.append(replace(played[0], spring=np.zeros((131, 12))))          # 128 elements: 131 control points
+    per_frame = ring.nbytes / cap
+    assert per_frame < 6.6e3 and ring.nbytes < 70e6, f"{per_frame:.0f} B a frame, {ring.nbytes / 1e6:.0f} MB"
+
+
+def test_the_lecture_scenes_and_preset_files():
+    from wilberviz.presets import PRESETS, NotReady, PresetError, find, parse_preset, preset_toml, resolve
+    from wilberviz.solver.pendulum.model import Tuning
+    from wilberviz.solver.studies.lumped import LumpedModel
+
+    names = [p.name for p in PRESETS]
+    assert names == ["paper-nuts", "tuned", "detuned", "lower-mode", "upper-mode", "paper-release"]
+    tune = Tuning(k=3.0, delta=8e-4, coupling=1e-3, coupling_asymmetry=0.0, inertia_zz=1.5e-4, eccentricity=0.0153)
+    L = LumpedModel(m=0.5, I=1.5e-4, k=3.0, delta=8e-4, coupling=1e-3)
+    got = {p.name: resolve(p, tune, lambda e: L) for p in PRESETS}
+    assert got["paper-nuts"] == {"eccentricity": 0.00775, "start": "equilibrium", "displacement": 0.03, "twist": 0.0}
+    assert got["tuned"]["eccentricity"] == 0.0153 and got["detuned"]["eccentricity"] == 0.030
+    assert got["paper-release"]["start"] == "unloaded"
+    for which, name in ((0, "lower-mode"), (1, "upper-mode")):
+        c = got[name]
+        phi = L.mode_shapes[:, which]
+        assert c["eccentricity"] == 0.0153 and 0 < c["displacement"] <= 0.02 + 1e-12
+        assert c["twist"] / -c["displacement"] == pytest.approx(phi[1] / phi[0]), f"{name}: not along the mode"
+    with pytest.raises(NotReady, match="the tuning is still being computed"):
+        resolve(find("tuned", (0.003, 0.03)), None, lambda e: None)
+    with pytest.raises(PresetError, match=r"--preset nope: no such scene: choose one of paper-nuts, tuned"):
+        find("nope", (0.003, 0.03))
+    # a file round trip, and one clear line for each bad file
+    p = parse_preset(preset_toml("mine", 0.0121, "equilibrium", 0.025, 0.4), "mine.toml", (0.003, 0.03))
+    assert (p.label, p.eccentricity, p.start, p.displacement) == ("mine", 0.0121, "equilibrium", 0.025)
+    assert p.twist == pytest.approx(0.4, rel=1e-15)        # (through degrees in the file)
+    bad = {
+        "[preset]\neccentricity_mm = 50": "eccentricity_mm = 50 is out of range: must lie in [3, 30] mm",
+        "[preset]\neccentricity_mm = 10\ntwist_deg = 400": "twist_deg = 400 is out of range: must lie in [-180, 180]",
+        "[preset]\neccentricity_mm = 10\ndisplacement_mm = 'a'": "displacement_mm = 'a' is not a number [mm]",
+        "[preset]\neccentricity_mm = 10\nstart = 'dropped'": "start = 'dropped' is not a start: must be one of",
+        "[preset]\neccentricity_mm = 10\nspeed = 2": "unknown key 'speed' in [preset]: valid are label,",
+        "[preset]\nstart = 'unloaded'": "[preset] needs eccentricity_mm",
+        "eccentricity_mm = 10": "expected one table [preset]",
+        "[preset\n": "is not valid TOML",
+    }
+    for text, message in bad.items():
+        with pytest.raises(PresetError) as exc:
+            parse_preset(text, "bad.toml", (0.003, 0.03))
+        assert str(exc.value).startswith("preset file 'bad.toml'") and message in str(exc.value)
+        assert "\n" not in str(exc.value)
+
+
+@pytest.mark.slow
+def test_scenes_phase_portrait_and_cursor_in_the_app(tmp_path, statics):
+    from wilberviz.controls import CUSTOM_SCENE
+    from wilberviz.presets import BY_NAME, read_preset
+
+    said = []
+    app = App(PARAMS, port=0, log=said.append, statics=statics, record_dir=tmp_path)
+    try:
+        wait_until(lambda: not app.gui_tune.disabled, 90, "the tuning was never computed")
+        tune = statics.cached_tuning(PARAMS)
+        for p in BY_NAME.values():                   # the dropdown, as a tab sets it
+            app.gui_scene.value = p.label
+            live, e = app.session.live, app.session.params.bob.eccentricity
+            assert app.gui_scene.value == p.label and f"(scene: {p.label})" in said[-1], said[-1]
+            want_e = tune.eccentricity if p.eccentricity == "tuned" else p.eccentricity
+            assert e == want_e and float(app.e_field.text.value) == pytest.approx(e * 1e3, abs=1e-4)
+            assert live.start == p.start and app.disp_field.disabled == (p.start == "unloaded")
+            if p.mode is None and p.start == "equilibrium":
+                assert (live.displacement, live.twist) == (p.displacement, p.twist)
+        app.gui_scene.value = BY_NAME["lower-mode"].label
+        app.disp_field.slider.value = 25.0            # a control changes the run: the scene is custom again
+        wait_until(lambda: any("displacement 25 mm" in m for m in said), 10, "the slider did not restart the run")
+        assert app.gui_scene.value == CUSTOM_SCENE and "(scene:" not in said[-1], said[-1]
+        # the settings saved as a preset file start the same scene
+        path = app.save_preset()
+        p = read_preset(path, PARAMS.bob.eccentricity_range)
+        assert (p.eccentricity, p.start, p.displacement) == (app.session.params.bob.eccentricity, "equilibrium", 0.025)
+        assert p.twist == pytest.approx(app.session.live.twist, rel=1e-14)
+        assert app.load_preset("bad.toml", b"[preset]\neccentricity_mm = 99") is None
+        assert any("Preset not loaded: preset file 'bad.toml': eccentricity_mm = 99 is out of range" in m for m in said)
+        # a released lower mode: the phase portrait, the modes' energies and the playhead
+        app.gui_phase.value = True
+        gen = app.apply_preset(BY_NAME["lower-mode"])
+        wait_until(lambda: app.session.generation == gen and app.session.t > 1.5, 90, "the mode did not play")
+        time.sleep(0.5)
+        z, th = app.plot_phase.data
+        rng = app.plot_phase.scales
+        assert len(z) > 50 and np.abs(z).max() < rng["x"]["range"][1] and np.abs(th).max() < rng["y"]["range"][1]
+        assert z[0] == pytest.approx(-app.session.live.displacement * 1e3, abs=0.5), "not from the pulled-down start"
+        t, lower, upper, cursor = app.plot_modes.data
+        assert np.median(upper) < 0.05 * np.median(lower), "a released lower mode puts energy into the upper one"
+        x, cur = app.plot_motion.data[0], app.plot_motion.data[-1]
+        assert set(np.unique(cur)) == {0.0, 1.0} and np.all(np.diff(x) >= 0)
+        t_line = x[np.argmax(cur > 0.5)]
+        assert abs(t_line - app.player.frame.t) < 0.5, "the playhead line is not at the frame shown"
+    finally:
+        app.stop()
+
+
+def test_coils_that_pass_through_each_other_are_drawn_red():
+    import viser
+
+    from wilberviz.live import clearance_rows
+    from wilberviz.player import CONTACT_RADIUS, CoilContact
+    from wilberviz.scene import Scene
+    from wilberviz.solver.discretization.bspline import basis
+    from wilberviz.solver.pendulum.model import Pendulum
+    from wilberviz.solver.studies.simulation import Frame
+
+    model = Pendulum(PARAMS)
+    helix = model.beam_coordinates(model.system.q0)          # the unloaded spring: its coils touch (-0.05 um)
+    squeezed = helix.copy()
+    squeezed[:, 2] = helix[:, 2].max() - 0.6 * (helix[:, 2].max() - helix[:, 2])     # pitch 0.6 mm < the wire
+    server = viser.ViserServer(port=0, verbose=False)
+    try:
+        contact = CoilContact(server, PARAMS, Scene(server, PARAMS))
+        rows = clearance_rows(model, np.stack([helix, squeezed]))
+        assert abs(rows[0, 0]) < 1e-6 and rows[1, 0] == pytest.approx(-0.4e-3, abs=0.02e-3)
+        frame = Frame(0, 0.0, np.zeros(6), squeezed, {}, 0, 0.0, 0.0)
+        contact.show(frame, tuple(rows[1]))
+        assert contact.handle.visible and contact.shown == tuple(rows[1, 1:])
+        v = np.asarray(contact.handle.vertices).reshape(2, -1, 3)
+        r = contact.radius * CONTACT_RADIUS
+        for k, xi in enumerate(rows[1, 1:]):
+            centre = (basis(model.mesh.knots, model.mesh.degree, np.array([xi])) @ squeezed)[0, :3]
+            assert np.linalg.norm(v[k] - centre, axis=1).min() <= r * 1.01, "the red coil is not where the coils meet"
+        contact.show(Frame(0, 0.0, np.zeros(6), helix, {}, 0, 0.0, 0.0), tuple(rows[0]))
+        assert not contact.handle.visible and contact.shown is None, "touching coils (the unloaded helix) drawn red"
+    finally:
+        server.stop()

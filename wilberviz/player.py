@@ -25,7 +25,7 @@ from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.studies.simulation import Frame
 
 from .controls import Debounce
-from .live import LiveSession, Worker
+from .live import INTERPENETRATION, LiveSession, Worker
 from .meshes import Tube
 from .readouts import Readouts
 from .scene import Scene
@@ -37,10 +37,11 @@ CONTACT_RADIUS = 1.35                       # the red coils' radius over the dra
 
 
 class CoilContact:
-    """The two coils whose centrelines come closer than the wire's diameter (the model has no contact:
-    the wire passes through itself there), drawn as a red tube one coil long around each of the two
-    closest points, a little thicker than the spring; hidden while the coils are clear. Its update
-    goes into the caller's atomic block beside the spring's (:meth:`show`)."""
+    """The two coils whose centrelines come closer than the wire's diameter (by more than
+    ``INTERPENETRATION``; the model has no contact: the wire passes through itself there), drawn as a
+    red tube one coil long around each of the two closest points, a little thicker than the spring;
+    hidden while the coils are clear. Its update goes into the caller's atomic block beside the
+    spring's (:meth:`show`)."""
 
     def __init__(self, server: viser.ViserServer, params: Parameters, scene: Scene):
         self.server, self.scene = server, scene
@@ -69,7 +70,7 @@ class CoilContact:
 
     def show(self, frame: Frame, clearance: tuple[float, float, float]) -> None:
         c, xa, xb = clearance
-        if c < 0 and math.isfinite(xa) and math.isfinite(xb):
+        if c < -INTERPENETRATION and math.isfinite(xa) and math.isfinite(xb):
             self.handle.vertices = self.vertices(frame.spring, xa, xb)
             if self.shown is None:
                 self.handle.visible = True

@@ -27,7 +27,7 @@ from wilberviz.solver.studies.simulation import Frame
 from wilberviz.solver.studies.tune import modal_energies
 
 from .controls import Controls, phase_scales
-from .live import LiveSession, Worker
+from .live import INTERPENETRATION, LiveSession, Worker
 
 PLOT_WINDOWS = (20.0, 60.0, 120.0)     # [s] of simulated time in the live plots (the Plot window dropdown)
 AHEAD_FRACTION = 0.2        # of the window shown beyond the clock, where computed
@@ -87,7 +87,7 @@ class Readouts:
                          f"twist = {math.degrees(frame.bob[ALPHA] - w.alpha_eq):+7.1f} deg")
             k = tl.nearest(frame.t)
             gap = tl.clearance(k)[0] if k is not None else math.nan
-            if gap < 0:
+            if gap < -INTERPENETRATION:
                 lines.append(f"**Coils pass through each other** (red): their centrelines are "
                              f"{(gap + s.params.spring.wire_diameter) * 1e3:.2f} mm apart, the wire is "
                              f"{s.params.spring.wire_diameter * 1e3:g} mm thick. The model has no contact between "
