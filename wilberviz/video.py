@@ -25,7 +25,7 @@ A run is either
   with the k, delta of its parameters.
 
 Frames at times between the stored ones are interpolated linearly (control points or centreline, the
-bob's position and Cardan angles or quaternion). The frames are drawn by a small z-buffer rasterizer
+bob's position and its orientation's quaternion). The frames are drawn by a small z-buffer rasterizer
 (numba, Gouraud-shaded, 2 x 2 supersampled), the plot once by matplotlib (Agg) and composited per
 frame; the frames are drawn on threads (one per core, at most :data:`WORKERS`; the rasterizer releases
 the GIL) a few frames ahead of the encoder: H.264 in an mp4 by PyAV (the ``video`` extra), or a GIF by
@@ -48,7 +48,6 @@ from pathlib import Path
 
 import numpy as np
 import typer
-from numba import njit
 
 from wilberviz.solver.pendulum.params import ParameterError, Parameters
 
@@ -474,8 +473,7 @@ FILL = np.array([0.7, -0.1, 0.7])
 AMBIENT, DIFFUSE, FILL_SHARE, SPECULAR, SHININESS = 0.32, 0.62, 0.18, 0.28, 40.0
 
 
-@njit(cache=True, fastmath=True, nogil=True)
-def rasterize(points, normals, colors, faces, eye, axes, focal, cx, cy, image, depth):
+def _rasterize(points, normals, colors, faces, eye, axes, focal, cx, cy, image, depth):
     """Draw the triangles ``faces`` of ``points`` (n, 3) with vertex ``normals`` and ``colors`` (0-255)
     into ``image`` (h, w, 3, uint8) over what is there, nearer than ``depth`` (h, w: inverse depths,
     0 far away): Gouraud-shaded (ambient, a key and a fill light, a highlight). A triangle whose vertex
@@ -544,8 +542,7 @@ def rasterize(points, normals, colors, faces, eye, axes, focal, cx, cy, image, d
                     image[py, px, k] = np.uint8(w0 * shade[a, k] + w1 * shade[b, k] + w2 * shade[c, k] + 0.5)
 
 
-@njit(cache=True, nogil=True)
-def downsample(image, factor, out):
+def _downsample(image, factor, out):
     """``out`` (h, w, 3, uint8): the means of ``image``'s (h * factor, w * factor, 3, uint8) blocks."""
     h, w = out.shape[0], out.shape[1]
     s = 1.0 / (factor * factor)
@@ -561,6 +558,15 @@ def downsample(image, factor, out):
         for x in range(w):
             for k in range(3):
                 out[y, x, k] = np.uint8(acc[x, k] * s + 0.5)
+
+
+@functools.cache
+def kernels() -> tuple[Callable, Callable]:
+    """(rasterize, downsample) compiled by numba (without the GIL; cached on disk): numba is imported
+    here, not with the command line."""
+    from numba import njit
+
+    return (njit(cache=True, fastmath=True, nogil=True)(_rasterize), njit(cache=True, nogil=True)(_downsample))
 
 
 # -- a frame ----------------------------------------------------------------------------------------
@@ -761,6 +767,7 @@ class Renderer:
         image = self.background.copy()
         depth = np.zeros(image.shape[:2], np.float32)
         c = self.camera
+        rasterize, downsample = kernels()
         rasterize(points, normals, self.colors, self.faces, c.eye, c.axes, c.focal, c.cx, c.cy, image, depth)
         out = np.empty((self.height, self.w3, 3), np.uint8)
         downsample(image, SUPERSAMPLE, out)
