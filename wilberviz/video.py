@@ -594,8 +594,8 @@ class PlotPanel:
         fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor="white")
         FigureCanvasAgg(fig)
         f = footage
-        pad = 0.5 * (t1 - t0) / max(1, len(f.series_t))
-        sel = (f.series_t >= t0 - pad) & (f.series_t <= t1 + pad)
+        i0 = max(0, int(np.searchsorted(f.series_t, t0, side="right")) - 1)      # one sample beyond each end
+        sel = slice(i0, int(np.searchsorted(f.series_t, t1, side="left")) + 1)
         t = f.series_t[sel]
         self.t, self.values = f.series_t, {
             "bouncing": f.bouncing * 1e3, "twisting": f.twisting * 1e3,       # [mJ]
@@ -713,7 +713,16 @@ class Renderer:
             background = np.asarray(im)
         self.background = np.ascontiguousarray(background)
         self.plot = PlotPanel(f, width - self.w3, height, float(times[0]), float(times[-1]) + speed / fps)
-        self.fonts = (_font(28 * s), _font(19 * s))
+        x = self.plot.cols[0]      # the readouts side by side, each as wide as its widest value
+        texts = ("t = 00.00 s", "displacement -000.0 mm", "twist -0000.0 deg")
+        for shrink in (1.0, 0.85, 0.7, 0.55, 0.4):        # smaller in a narrow plot
+            big, mid = _font(28 * s * shrink), _font(19 * s * shrink)
+            widths = [big.getlength(texts[0]), mid.getlength(texts[1]), mid.getlength(texts[2])]
+            gap = 30 * s * shrink
+            if x + sum(widths) + 2 * gap <= self.plot.width - 8 * s:
+                break
+        self.fonts = big, mid
+        self.readout_x = (x, x + widths[0] + gap, x + widths[0] + widths[1] + 2 * gap)
         self._text_lock = threading.Lock()      # one FreeType face: one thread at a time draws text
 
     def _reach(self) -> np.ndarray:
@@ -791,11 +800,11 @@ class Renderer:
         big, mid = self.fonts
         dz = float(np.interp(t, f.series_t, f.displacement)) * 1e3
         da = math.degrees(float(np.interp(t, f.series_t, f.twist)))
-        x = self.plot.cols[0]
+        x0, x1, x2 = self.readout_x
         with self._text_lock:
-            draw.text((x, 14 * s), f"t = {t:5.2f} s", font=big, fill=TEXT_COLOR)
-            draw.text((x + 190 * s, 21 * s), f"displacement {dz:+6.1f} mm", font=mid, fill=PLOT_RGB["displacement"])
-            draw.text((x + 450 * s, 21 * s), f"twist {da:+6.1f} deg", font=mid, fill=PLOT_RGB["twist"])
+            draw.text((x0, 14 * s), f"t = {t:5.2f} s", font=big, fill=TEXT_COLOR)
+            draw.text((x1, 21 * s), f"displacement {dz:+6.1f} mm", font=mid, fill=PLOT_RGB["displacement"])
+            draw.text((x2, 21 * s), f"twist {da:+6.1f} deg", font=mid, fill=PLOT_RGB["twist"])
         out = np.empty((self.height, self.width, 3), np.uint8)
         out[:, :self.w3] = self.scene(t)
         plot[:self.plot.header] = np.asarray(header)
