@@ -42,27 +42,39 @@ def bob_parts(bob: Bob, sections: int = 48, stripe: bool = True,
     return out
 
 
-def bob_mesh(bob: Bob, sections: int = 48, stripe: bool = True) -> trimesh.Trimesh:
+def bob_mesh(bob: Bob, sections: int = 48, stripe: bool = True, small_sections: int | None = None) -> trimesh.Trimesh:
     """All parts in one mesh with per-vertex colours."""
     meshes = []
-    for kind, m in bob_parts(bob, sections, stripe):
+    for kind, m in bob_parts(bob, sections, stripe, small_sections):
         m.visual.vertex_colors = np.r_[COLORS[kind], 255]
         meshes.append(m)
     return trimesh.util.concatenate(meshes)
 
 
-class SpringSampler:
-    """Centreline and directors at fixed xi, from control points by one matrix product (basis built once)."""
+def bob_glb(bob: Bob, sections: int = 48, stripe: bool = True, small_sections: int | None = None) -> bytes:
+    """:func:`bob_mesh` as a binary glTF, its vertices unshared (flat-shaded faces), body frame."""
+    m = bob_mesh(bob, sections, stripe, small_sections)
+    m.unmerge_vertices()
+    return m.export(file_type="glb")
 
-    def __init__(self, mesh, per_element: int = 8):
+
+class SpringSampler:
+    """Centreline and directors at fixed xi, from control points by one matrix product (basis built once):
+    ``per_element`` samples per element, or ``samples`` in all (xi = 0, the bob's end, first)."""
+
+    def __init__(self, mesh, per_element: int = 8, samples: int | None = None):
         from wilberviz.solver.discretization.bspline import basis
 
-        self.xi = np.linspace(0.0, 1.0, mesh.elements * per_element + 1)
+        self.xi = np.linspace(0.0, 1.0, samples if samples is not None else mesh.elements * per_element + 1)
         self.B = basis(mesh.knots, mesh.degree, self.xi)
 
     def __call__(self, spring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         vals = self.B @ spring
         return vals[:, 0:3], vals[:, 3:12].reshape(-1, 3, 3)   # r (n, 3) and d[:, i, :] = d_i
+
+    def centreline(self, spring: np.ndarray) -> np.ndarray:
+        """The centreline only, (n, 3) float32 (what a line primitive draws)."""
+        return (self.B @ spring[:, 0:3]).astype(np.float32)
 
 
 def quaternion_xyzw(alpha: float, beta: float, gamma: float) -> np.ndarray:

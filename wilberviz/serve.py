@@ -11,6 +11,20 @@ The app is put together from small parts, one role each:
 :class:`App` owns the server and these parts and does what the controls ask (restart, tune the nuts,
 launch a normal mode, record, draw a measured series over the plots: :mod:`wilberviz.lab`). Every tab
 sees the same pendulum and the same controls (``server.gui`` is shared).
+
+**Many viewers.** A hall of phones opens a second URL, the viewers' server (the next port), which
+streams what a browser can draw from little (:class:`~wilberviz.scene.ViewerScene`: the spring's
+centreline and the bob's pose, ~60 kB/s at 30 frames a second) and a panel that only watches
+(:class:`Mirror`: the lecturer's readout twice a second, the live plots once a second, thinned). The
+lecturer's tab on the first URL is unchanged, and no viewer can move the lecture's pendulum.
+
+**The view.** "Fit view" points every tab's camera (both servers) at the pendulum, clamp to the bob's
+lowest point; "Projector layout" gives the tab that clicks it large fonts, the panel docked at a third
+of its width and the readout in a window of its own that never scrolls away (:class:`Projector`).
+
+**Cold start.** The scene draws the pendulum at rest at once (estimated), then the equilibrium as soon
+as the worker has it (:meth:`App._show_equilibrium`); the tuning (four static solves) waits for the
+run's first frame, so that it takes neither the worker's statics lock nor its CPU before the first motion.
 """
 
 from __future__ import annotations
@@ -19,14 +33,17 @@ import inspect
 import math
 import socket
 import threading
+import time
 from datetime import datetime
 from pathlib import Path
 
+import numpy as np
 import viser
 
 from wilberviz.solver.pendulum.model import Pendulum
 from wilberviz.solver.pendulum.params import ParameterError, Parameters
 from wilberviz.solver.studies.lumped import LumpedModel
+from wilberviz.solver.studies.simulation import Frame
 from wilberviz.solver.studies.tune import mode_start
 
 from .controls import Controls
@@ -34,7 +51,19 @@ from .live import DISPLACEMENT_RANGE, TWIST_RANGE, LiveError, LiveSession, LiveS
 from .player import Player
 from .presets import Scenes
 from .readouts import Readouts
-from .scene import Scene
+from .scene import Scene, ViewerScene, fit_camera, view_span
+
+VIEWER_PLOT_POINTS = 120      # a viewer's plots are thinned to this many points...
+VIEWER_PLOT_PERIOD = 1.0      # [s] ... and written this often
+MIRROR_PERIOD = 0.5           # [s] the viewers' and the projector's readout is copied this often
+FIRST_FRAME_WAIT = 120.0      # [s] the tuning waits at most this long for the run's first frame
+PROJECTOR_WIDTH = 0.36        # of the tab's width: the docked panel in the projector layout (plots > 1/3)
+PROJECTOR_CSS = """<style>
+:root { --mantine-scale: 1.35; }
+.u-title { font-size: 22px !important; }
+.u-legend { font-size: 17px !important; }
+</style>"""
+VIEW_BUTTONS = ("Fit view", "Projector layout")
 
 
 class PortBusy(RuntimeError):
@@ -55,8 +84,35 @@ def check_port(host: str, port: int) -> None:
         s.close()
 
 
+def shown_host(host: str) -> str:
+    """The address to print for ``host``: this machine's address on the network for 0.0.0.0 or ::
+    (what the students' phones open), loopback if it has none."""
+    if host not in ("0.0.0.0", "::"):
+        return host
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.connect(("192.0.2.1", 9))          # (UDP: no packet is sent) the interface of the default route
+            return s.getsockname()[0]
+    except OSError:
+        return "127.0.0.1"
+
+
+def thinned(data: tuple, n: int = VIEWER_PLOT_POINTS) -> tuple:
+    """Every column of a plot's ``data`` at most ``n`` points, evenly picked, the first and last kept.
+
+    >>> [c.tolist() for c in thinned((np.arange(10.0), np.arange(10.0) ** 2), 4)]
+    [[0.0, 3.0, 6.0, 9.0], [0.0, 9.0, 36.0, 81.0]]
+    """
+    m = len(data[0])
+    if m <= n:
+        return data
+    idx = np.unique(np.linspace(0, m - 1, n).round().astype(int))
+    return tuple(np.asarray(c)[idx] for c in data)
+
+
 class App:
-    """The server with its scene, controls, readouts and player, around one :class:`LiveSession`.
+    """The server with its scene, controls, readouts and player, around one :class:`LiveSession`, and
+    the viewers' server (``viewers``: its port, default the next one; 0 a free one; None: none).
 
     The GUI handles belong to the controls; ``app.gui_e``, ``app.plot_crossing``, ``app.e_range`` and
     the like are looked up there.
@@ -64,27 +120,76 @@ class App:
 
     def __init__(self, params: Parameters, host: str = "127.0.0.1", port: int = 8080, dt: float | None = None,
                  record_dir: Path = Path("."), log=print, statics: Statics | None = None, cache=None,
-                 preset=None):
+                 preset=None, viewers: int | None = -1):
         """``cache``: a :class:`~wilberviz.runcache.RunCache` (None: every run is computed); ``preset``: a
         :class:`~wilberviz.presets.Preset` to start with (once the tuning is known, if it needs it)."""
         check_port(host, port)
         live = LiveSettings(eccentricity=params.bob.eccentricity, **({"dt": dt} if dt else {}))
         self.log = log
         self.record_dir = Path(record_dir)
+        self.started = time.monotonic()
         self.scenes = Scenes(self)
         self.session = LiveSession(params, live, statics or Statics(), cache=cache)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
-        self.scene = Scene(self.server, params)
+        self.viewer_server = self._viewer_server(host, self.port, viewers)
+        viewer_scene = ViewerScene(self.viewer_server, params) if self.viewer_server is not None else None
+        self.scene = Scene(self.server, params, viewers=viewer_scene)
         self.controls = Controls(self.server, params, live, self.session, self.scene, self)
         self.readouts = Readouts(self.controls, self.session)
+        self.projector = Projector(self.controls)
+        self._add_view_buttons()
+        self.mirror = Mirror(self.viewer_server, self.controls, self.projector, self.fit_view)
         self.player = Player(self.session, self.scene, self.readouts, self.controls.pending, self.restart,
                              self.notify, lambda msg: self.log(msg))
+        self._halt = threading.Event()
+        self._equilibrium_thread = threading.Thread(target=self._show_equilibrium, name="wilberviz-equilibrium",
+                                                    daemon=True)
         self._tuning_thread = threading.Thread(target=self._compute_tuning, name="wilberviz-tuning", daemon=True)
+        self._equilibrium_thread.start()
         self._tuning_thread.start()
         self.player.start()
+        self.mirror.start()
+        if self.viewer_server is not None:
+            self.log(f"viewers (a hall of phones: a light stream, watching only) at "
+                     f"http://{shown_host(host)}:{self.viewer_port}")
         if preset is not None:
             self.apply_preset(preset)
+
+    def _viewer_server(self, host: str, port: int, viewers: int | None) -> viser.ViserServer | None:
+        """The viewers' server on port ``viewers`` (-1: the one after ``port``, or a free one if taken)."""
+        if viewers is None:
+            return None
+        want = (port + 1 if port < 65535 else 0) if viewers == -1 else viewers
+        try:
+            check_port(host, want)
+        except PortBusy:
+            if viewers != -1:
+                raise
+            want = 0
+        try:
+            server = viser.ViserServer(host=host, port=want, verbose=False)
+        except OSError as exc:                 # the lecture goes on without it
+            self.log(f"no viewers' server: {exc}")
+            return None
+        server.gui.configure_theme(show_share_button=False)
+        return server
+
+    @property
+    def viewer_port(self) -> int | None:
+        return self.viewer_server.get_port() if self.viewer_server is not None else None
+
+    def _add_view_buttons(self) -> None:
+        """"Fit view" and "Projector layout", above the readout (one click away)."""
+        order = self.controls.gui_readout.order - 0.5
+        self.gui_view = self.server.gui.add_button_group("View", VIEW_BUTTONS, order=order)
+
+        @self.gui_view.on_click
+        def _(event) -> None:
+            if self.gui_view.value == VIEW_BUTTONS[0]:
+                self.fit_view()
+            elif event.client is not None:
+                self.projector.toggle(event.client)
 
     def __getattr__(self, name: str):
         controls = self.__dict__.get("controls")
@@ -134,7 +239,28 @@ class App:
         """The lumped model of the current (or given) parameters, once the tuning is known."""
         return self.session.statics.lumped(params or self.session.params)
 
+    def _show_equilibrium(self) -> None:
+        """Draw the computed equilibrium once the worker has it (before the run's first frame)."""
+        while not self._halt.is_set() and not self.scene.moving:
+            w = self.session.worker
+            if w.status == "failed":
+                return
+            if w.model is not None and w.E_eq:       # its equilibrium is in the statics: no solve here
+                eq = self.session.statics.equilibrium(w.model)
+                frame = Frame(-1, 0.0, w.model.bob_coordinates(eq.q), w.model.beam_coordinates(eq.q), {}, 0, 0.0,
+                              w.z_eq)
+                if self.scene.show_still(frame, w.params):
+                    self.log(f"equilibrium shown {time.monotonic() - self.started:.1f} s after start")
+                return
+            self._halt.wait(0.05)
+
     def _compute_tuning(self) -> None:
+        deadline = time.monotonic() + FIRST_FRAME_WAIT
+        while (not self._halt.is_set() and not self.scene.moving and self.session.worker.status != "failed"
+               and time.monotonic() < deadline):
+            self._halt.wait(0.1)            # the run's first frame first: the tuning would hold the statics' lock
+        if self._halt.is_set():
+            return
         try:
             tune = self.session.statics.tuning(Pendulum(self.session.params))
         except Exception as exc:          # the app keeps working without the button
@@ -158,6 +284,26 @@ class App:
 
     def load_preset(self, name: str, content: bytes, client=None) -> int | None:
         return self.scenes.load(name, content, client)
+
+    # -- the view --------------------------------------------------------------------------------
+    def pendulum_span(self) -> tuple[float, float]:
+        """(top, bottom) [m] of what "Fit view" frames: the clamp's top to the lowest point the bob reaches
+        in the run being shown (its equilibrium estimated until the worker has it)."""
+        w, live = self.session.worker, self.session.live
+        return view_span(w.params, w.z_eq or None, live.start, live.displacement)
+
+    def fit_view(self, clients=None) -> None:
+        """Point the camera of every tab (of both servers), or of ``clients``, at the pendulum."""
+        top, bottom = self.pendulum_span()
+        if clients is None:
+            servers = [s for s in (self.server, self.viewer_server) if s is not None]
+            clients = [c for s in servers for c in s.get_clients().values()]
+        for c in clients:
+            try:
+                with c.atomic():
+                    fit_camera(c.camera, top, bottom)
+            except Exception as exc:          # a tab that has just gone
+                self.log(f"fit view: {type(exc).__name__}: {exc}")
 
     def tune_nuts(self) -> int | None:
         """Move the nuts to the tuning eccentricity (equal uncoupled frequencies) and restart."""
@@ -259,10 +405,126 @@ class App:
         return self.server.get_port()
 
     def stop(self) -> None:
-        """Stop the player, the worker, any recording and the server (its port is free afterwards)."""
+        """Stop the player, the worker, any recording and the servers (their ports are free afterwards)."""
+        self._halt.set()
         self.player.stop(5.0)
+        self.mirror.stop(5.0)
         self.controls.stop()
+        self._equilibrium_thread.join(30.0)
         self._tuning_thread.join(30.0)
         self.session.stop()
         self.stop_recording(quiet=True)
         self.server.stop()
+        if self.viewer_server is not None:
+            self.viewer_server.stop()
+
+
+class Projector:
+    """The projector layout, per tab (``toggle``): fonts 1.35 times larger, the panel docked on the
+    right at ``PROJECTOR_WIDTH`` of the tab's width (its plots a third of the screen), and the readout
+    copied (by :class:`Mirror`) into a window of its own at the view's bottom left, which the panel's
+    scrolling cannot take away."""
+
+    def __init__(self, controls: Controls):
+        self.controls = controls
+        self._lock = threading.Lock()
+        self.tabs: dict[int, tuple] = {}         # client id -> (client, style, panel, readout)
+
+    def toggle(self, client) -> bool:
+        """Switch ``client``'s tab to the projector layout or back; True if it is on now."""
+        with self._lock:
+            entry = self.tabs.pop(client.client_id, None)
+        if entry is not None:
+            _, style, panel, _ = entry
+            with client.atomic():
+                style.remove()
+                panel.remove()
+                client.gui.main_panel.float()
+                client.gui.main_panel.set_width(320)
+            return False
+        width = client.camera.image_width or 1920
+        with client.atomic():
+            style = client.gui.add_html(PROJECTOR_CSS)
+            main = client.gui.main_panel
+            main.dock_right()
+            main.set_width(max(480, round(PROJECTOR_WIDTH * width)))
+            panel = client.gui.add_panel()
+            with panel.add_tab("Now"):
+                readout = client.gui.add_markdown(self.controls.gui_readout.content)
+            panel.float(x=12, y=-12, width=max(420, round(0.3 * width)))      # the view's bottom left
+        with self._lock:
+            self.tabs[client.client_id] = (client, style, panel, readout)
+        return True
+
+    def readouts(self) -> list:
+        """The readout copies of the tabs in the projector layout (those still connected)."""
+        with self._lock:
+            return [r for _c, _s, _p, r in self.tabs.values()]
+
+    def forget(self, client_id: int) -> None:
+        with self._lock:
+            self.tabs.pop(client_id, None)
+
+
+class Mirror(threading.Thread):
+    """Copies what the viewers' panel and the projector's readout show from the lecturer's handles
+    (finished values only): the readout every ``MIRROR_PERIOD`` seconds, the live plots, thinned to
+    ``VIEWER_PLOT_POINTS``, every ``VIEWER_PLOT_PERIOD``. The viewers' panel has a "Fit view" of its own
+    (for the tab that clicks it) and nothing that changes the run."""
+
+    def __init__(self, server: viser.ViserServer | None, controls: Controls, projector: Projector, fit_view):
+        super().__init__(name="wilberviz-mirror", daemon=True)
+        self.server, self.controls, self.projector = server, controls, projector
+        self._halt = threading.Event()
+        self.plots: list[tuple[object, object]] = []     # (the lecturer's plot, the viewers' copy)
+        self.readout = None
+        if server is None:
+            return
+        gui = server.gui
+        gui.add_markdown("**Wilberforce pendulum**: the lecture's run as it plays (this page watches; the "
+                         "lecturer's page has the controls). Drag to turn the view.")
+        self.readout = gui.add_markdown(controls.gui_readout.content)
+        fit = gui.add_button("Fit view")
+        fit.on_click(lambda event: event.client is not None and fit_view([event.client]))
+        for src in (controls.plot_motion, controls.plot_energy):
+            copy = gui.add_uplot(data=thinned(src.data), series=src.series, title=src.title, scales=src.scales,
+                                 aspect=src.aspect)
+            self.plots.append((src, copy))
+
+    def run(self) -> None:
+        next_plot = 0.0
+        while not self._halt.wait(MIRROR_PERIOD):
+            try:
+                self.tick(plots=time.monotonic() >= next_plot)
+            except Exception as exc:            # a mirror must not stop: the next tick tries again
+                print(f"mirror: {type(exc).__name__}: {exc}")
+            if time.monotonic() >= next_plot:
+                next_plot = time.monotonic() + VIEWER_PLOT_PERIOD
+
+    def tick(self, plots: bool = True) -> None:
+        text = self.controls.gui_readout.content
+        for r in self.projector.readouts():
+            if r.content != text:
+                try:
+                    r.content = text
+                except Exception:            # the tab has gone: forget it
+                    pass
+        if self.server is None:
+            return
+        with self.server.atomic():
+            if self.readout.content != text:
+                self.readout.content = text
+            if plots:
+                for src, copy in self.plots:
+                    data, series = src.data, src.series
+                    if len(series) != len(data):        # (between a series' and its data's assignment)
+                        continue
+                    if copy.series != series:
+                        copy.series = series
+                    copy.data = thinned(data)
+        self.server.flush()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._halt.set()
+        if self.is_alive():
+            self.join(timeout)
