@@ -465,9 +465,11 @@ class Controls:
     def show_timeline(self, span: tuple[float, float], t: float, has_start: bool) -> None:
         """The time field over the frames kept, at the clock ``t`` (left alone while a tab uses it)."""
         f = self.time_field
-        f.set_range(round(span[0], 3), max(round(span[1], 3), round(span[0], 3) + 0.001))
+        lo, hi = round(span[0], 3), max(round(span[1], 3), round(span[0], 3) + 0.001)
+        f.set_range(lo, hi)
+        t = min(max(round(t, 3), lo), hi)          # (the span was read a moment before the clock)
         if f.idle(1.0) and abs(f.value - t) > 5e-4:
-            f.show(round(t, 3))
+            f.show(t)
         on = has_start
         if self.gui_record_start.disabled == on:
             self.gui_record_start.disabled = not on

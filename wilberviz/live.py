@@ -50,7 +50,7 @@ AHEAD = 60.0               # [s] of simulated time computed ahead of the clock a
                            # pauses, the solver banks up to a minute of real-time playback
 BEHIND = 120.0             # [s] of simulated time kept behind the clock at least (the timeline)
 CACHE_SECONDS = 120.0      # [s] a run's first seconds written to the run cache (at most the timeline's)
-MIN_CACHE_SECONDS = 2.0    # [s] a run stopped before this long is not cached
+MIN_CACHE_SECONDS = 1.0    # [s] a run stopped before this long is not cached
 CLEARANCE_BATCH = 64       # frames per call of the clearance kernel
 INTERPENETRATION = 1e-5    # [m] a clearance below minus this is coils passing through each other (the unloaded
                            # helix of a spring whose pitch is its wire's diameter touches: -0.05 um)

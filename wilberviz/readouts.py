@@ -104,6 +104,8 @@ class Readouts:
         gen, t_now = s.clock()
         if gen != w.generation:
             return
+        if frame is not None and frame.t <= t_now:
+            t_now = frame.t                      # the playhead: the frame shown (the clock runs between frames)
         c.show_timeline(span, t_now, tl.has_start)
         W = self.window()
         hi = min(span[1], t_now + AHEAD_FRACTION * W)
