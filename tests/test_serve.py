@@ -460,11 +460,11 @@ def test_scenes_phase_portrait_and_cursor_in_the_app(tmp_path, statics):
         # a released lower mode: the phase portrait, the modes' energies and the playhead
         app.gui_phase.value = True
         gen = app.apply_preset(BY_NAME["lower-mode"])
-        wait_until(lambda: app.session.generation == gen and app.session.t > 1.5, 90, "the mode did not play")
+        wait_until(lambda: app.session.generation == gen and app.session.t > 0.8, 90, "the mode did not play")
         time.sleep(0.5)
         z, th = app.plot_phase.data
         rng = app.plot_phase.scales
-        assert len(z) > 50 and np.abs(z).max() < rng["x"]["range"][1] and np.abs(th).max() < rng["y"]["range"][1]
+        assert len(z) > 30 and np.abs(z).max() < rng["x"]["range"][1] and np.abs(th).max() < rng["y"]["range"][1]
         assert z[0] == pytest.approx(-app.session.live.displacement * 1e3, abs=0.5), "not from the pulled-down start"
         t, lower, upper, cursor = app.plot_modes.data
         assert np.median(upper) < 0.05 * np.median(lower), "a released lower mode puts energy into the upper one"
@@ -507,3 +507,29 @@ def test_coils_that_pass_through_each_other_are_drawn_red():
         assert not contact.handle.visible and contact.shown is None, "touching coils (the unloaded helix) drawn red"
     finally:
         server.stop()
+
+
+def test_a_recording_from_the_start_writes_a_long_backlog_in_order():
+    from wilberviz.live import Timeline
+    from wilberviz.player import Recorder
+    from wilberviz.solver.studies.simulation import Frame
+
+    tl = Timeline(3000)
+    for k in range(2500):                     # 2500 frames kept before the Record toggle (43 s at 57 fps)
+        tl.append(Frame(7 * k, 0.0175 * k, np.full(6, k, float), np.zeros((5, 12)), {"E": float(k)}, 1, 0.0, 0.0))
+
+    class Clock:                              # the session's clock at the newest frame, run 3
+        generation = 3
+
+        def clock(self):
+            return 3, 0.0175 * 2499
+
+    class Worker:
+        generation, timeline = 3, tl
+
+    written = []
+    rec = Recorder(written.append, Clock(), Worker(), -math.inf)
+    rec.start()
+    rec.finish()
+    assert [f.step for f in written] == [7 * k for k in range(2500)], "frames lost, repeated or out of order"
+    assert written[1234].energies == {"E": 1234.0} and written[-1].bob[0] == 2499

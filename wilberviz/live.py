@@ -281,13 +281,16 @@ class Timeline:
         with self._lock:
             return self._frame(min(max(serial, self.first), self._total - 1))
 
-    def frames_between(self, after: float, upto: float, limit: int = 2000) -> list[Frame]:
-        """The kept frames with ``after < t <= upto``, oldest first; at most the last ``limit``."""
+    def frames_between(self, after: float, upto: float, limit: int = 2000, oldest: bool = False) -> list[Frame]:
+        """The kept frames with ``after < t <= upto``, oldest first; at most ``limit`` of them, the
+        newest (a clock that jumped shows where it is) or with ``oldest`` the oldest (a writer that
+        catches up)."""
         with self._lock:
             if not self._n:
                 return []
             k0, k1 = self._search(after, "right"), self._search(upto + 1e-12, "right")
-            return [self._frame(k) for k in range(max(k0, k1 - limit), k1)]
+            ks = range(k0, min(k1, k0 + limit)) if oldest else range(max(k0, k1 - limit), k1)
+            return [self._frame(k) for k in ks]
 
     def clearance(self, serial: int) -> tuple[float, float, float]:
         """(clearance [m], xi_a, xi_b) of frame ``serial`` (NaN until computed)."""

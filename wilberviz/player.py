@@ -100,7 +100,7 @@ class Recorder(threading.Thread):
             gen, t = self.session.clock()
             if gen == self.generation:
                 self._upto = max(self._upto, t)
-            frames = self.timeline.frames_between(self.after, self._upto, limit=240)
+            frames = self.timeline.frames_between(self.after, self._upto, limit=240, oldest=True)
             for f in frames:
                 self.logger(f)
                 self.after = f.t
