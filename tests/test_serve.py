@@ -533,3 +533,169 @@ def test_a_recording_from_the_start_writes_a_long_backlog_in_order():
     rec.finish()
     assert [f.step for f in written] == [7 * k for k in range(2500)], "frames lost, repeated or out of order"
     assert written[1234].energies == {"E": 1234.0} and written[-1].bob[0] == 2499
+
+
+# -- a hall of phones, the view, a cold start (issue 17) ---------------------------------------------------
+class ScriptedTab:
+    """A tab without a browser (stack-notes): a websocket client that registers with a camera message
+    (an 800 x 1280 view) and keeps (time, payload) of what it is sent."""
+
+    def __init__(self, port: int):
+        import threading
+
+        import msgspec
+        import viser
+        from websockets.sync.client import connect
+
+        self.received: list[tuple[float, bytes]] = []
+        self._halt = threading.Event()
+        self._ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
+        self._ws.send(msgspec.msgpack.encode({
+            "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [1.0, 1.0, 1.0], "fov": 1.0,
+            "near": 0.01, "far": 100.0, "image_height": 800, "image_width": 1280, "look_at": [0.0, 0.0, 0.0],
+            "up_direction": [0.0, 0.0, 1.0]}))
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self):
+        while not self._halt.is_set():
+            try:
+                self.received.append((time.monotonic(), self._ws.recv(timeout=0.2)))
+            except TimeoutError:
+                continue
+            except Exception:
+                return
+
+    def close(self):
+        self._halt.set()
+        self._thread.join(5)
+        self._ws.close()
+
+
+def wait_for_clients(server, n: int = 1, timeout: float = 20.0):
+    wait_until(lambda: len(server.get_clients()) >= n, timeout, "the scripted tab was not registered")
+    return list(server.get_clients().values())
+
+
+def test_the_viewers_server_streams_the_centreline_and_the_bobs_pose_within_100_kB_per_second(statics):
+    from test_serve_browser import decode
+
+    from wilberviz.scene import VIEWER_HZ, VIEWER_POINTS_PER_COIL
+
+    app = App(PARAMS, port=0, log=lambda msg: None, statics=statics)
+    tab = ScriptedTab(app.viewer_port)
+    try:
+        assert app.viewer_port not in (None, app.port)
+        wait_until(lambda: len(app.shown) > 5, 60, "no frames")
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        time.sleep(5.0)
+        t1 = time.monotonic()
+        readout = app.controls.gui_readout.content
+    finally:
+        tab.close()
+        app.stop()
+    window = [p for t, p in tab.received if t0 <= t < t1]
+    rate = sum(len(p) for p in window) / (t1 - t0)
+    assert rate <= 100e3, f"a viewer's tab was sent {rate / 1e3:.0f} kB/s"
+    joint = np.array([PARAMS.spring.coil_radius, 0.0, PARAMS.bob.cylinder_height / 2 + PARAMS.spring.wire_diameter / 2])
+    points = pos = wxyz = None
+    frames, misses, plots, texts = 0, [], [], []
+    for _, p in tab.received:
+        for m in decode(p):
+            u = m.get("updates", {})
+            if m["type"] == "SceneNodeUpdateMessage" and m["name"] == "/spring":
+                assert "vertices" not in u, "a tube sent to a viewer"
+                points, frames = u["points"].reshape(-1, 3), frames + 1
+                assert len(points) == math.ceil(PARAMS.spring.coils * VIEWER_POINTS_PER_COIL) + 1
+            elif m["type"] == "SceneNodeUpdateMessage" and m["name"] == "/bob":
+                pos = u.get("batched_positions", pos)
+                wxyz = u.get("batched_wxyzs", wxyz)
+            elif m["type"] == "GuiUpdateMessage" and "data" in u:
+                plots.append(len(u["data"][0]))
+            elif m["type"] == "GuiUpdateMessage" and "_markdown" in u:
+                texts.append(u["_markdown"])
+        if points is not None and pos is not None and wxyz is not None:
+            w, x, y, z = wxyz.reshape(4).astype(float)
+            R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                          [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                          [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+            misses.append(np.linalg.norm(R.T @ (points[0] - pos.reshape(3)) - joint))
+    assert frames >= 10 and frames <= VIEWER_HZ * (t1 - t0 + 8), f"{frames} frames"
+    assert max(misses) < 1e-3, f"the spring's end {max(misses) * 1e3:.1f} mm from the bob's attachment point"
+    assert plots and max(plots) <= 120, f"the viewers' plots hold {max(plots, default=0)} points"
+    assert any("displacement =" in t for t in texts) and readout.split("\n")[-1] in "\n".join(texts[-4:]), \
+        "the viewers' panel does not show the lecturer's readout"
+
+
+def ndc_span(position, look_at, fov, top: float, bottom: float) -> tuple[float, float]:
+    """y of the points (0, 0, top) and (0, 0, bottom) in the view of a camera at ``position`` looking at
+    ``look_at`` (z up, vertical field of view ``fov``), normalized device coordinates."""
+    position, look_at = np.asarray(position, float), np.asarray(look_at, float)
+    forward = (look_at - position) / np.linalg.norm(look_at - position)
+    up = np.array([0.0, 0.0, 1.0]) - forward[2] * forward
+    up /= np.linalg.norm(up)
+    out = []
+    for z in (top, bottom):
+        d = np.array([0.0, 0.0, z]) - position
+        out.append(float(d @ up) / float(d @ forward) / math.tan(fov / 2))
+    return out[0], out[1]
+
+
+def test_the_camera_frames_the_pendulum_at_start_and_fit_view_in_every_tab(statics):
+    from wilberviz.scene import view_span
+
+    app = App(PARAMS, port=0, log=lambda msg: None, statics=statics)
+    tabs = [ScriptedTab(app.port), ScriptedTab(app.viewer_port)]
+    try:
+        top, bottom = view_span(PARAMS, None, "equilibrium", 0.03)
+        for server in (app.server, app.viewer_server):
+            cam = server.initial_camera
+            yt, yb = ndc_span(cam.position, cam.look_at, cam.fov, top, bottom)
+            assert yt <= 1 and yb >= -1 and (yt - yb) / 2 >= 0.7, f"at start the pendulum spans y = {yt:.2f}..{yb:.2f}"
+        clients = wait_for_clients(app.server) + wait_for_clients(app.viewer_server)
+        assert app.restart(displacement=0.1) is not None       # pulled down 100 mm: it swings lower
+        wait_until(lambda: app.session.worker.z_eq != 0.0, 60, "no equilibrium")
+        app.fit_view()
+        top, bottom = app.pendulum_span()
+        assert bottom < view_span(PARAMS, None, "equilibrium", 0.03)[1] - 0.06
+        for c in clients:
+            yt, yb = ndc_span(c.camera.position, c.camera.look_at, c.camera.fov, top, bottom)
+            assert yt <= 1 and yb >= -1 and (yt - yb) / 2 >= 0.7, f"Fit view: the pendulum spans y = {yt:.2f}..{yb:.2f}"
+        wait_until(lambda: all(any(b"SetCameraLookAtMessage" in zstd_inner(p) for _, p in t.received) for t in tabs),
+                   10, "a tab was not sent its new camera")
+    finally:
+        for t in tabs:
+            t.close()
+        app.stop()
+
+
+def zstd_inner(payload) -> bytes:
+    import zstandard
+
+    if not isinstance(payload, bytes):
+        return b""
+    n_inner, n_comp = int.from_bytes(payload[0:8], "little"), int.from_bytes(payload[8:16], "little")
+    return zstandard.ZstdDecompressor().decompress(payload[16:16 + n_comp], max_output_size=n_inner)
+
+
+def test_the_pendulum_is_drawn_at_rest_at_once_and_the_tuning_waits_for_the_first_frame():
+    from wilberviz.scene import estimated_equilibrium
+
+    said = []
+    app = App(PARAMS, port=0, log=said.append, statics=Statics())     # nothing solved yet (the disk cache is off)
+    try:
+        v = app.scene.spring_handle.vertices.reshape(-1, 3)
+        z_attach = estimated_equilibrium(PARAMS) + PARAMS.bob.cylinder_height / 2
+        assert abs(v[:, 2].min() - z_attach) < 5e-3 and abs(v[:, 2].max() - PARAMS.spring.height) < 5e-3, \
+            "the spring is not drawn from the clamp to the bob at rest before anything is solved"
+        points = app.scene.viewers.spline.points
+        assert abs(points[:, 2].min() - z_attach) < 5e-3
+        assert app.scene.status.visible and app.scene.viewers.status.visible, "no 'preparing' label"
+        wait_until(lambda: app.scene.moving, 120, "no first frame")
+        assert app.session.statics.cached_tuning(PARAMS) is None, "the tuning came before the first frame"
+        assert not app.scene.status.visible and not app.scene.viewers.status.visible
+        assert any(m.startswith("equilibrium shown") for m in said), said
+        wait_until(lambda: app.session.statics.cached_tuning(PARAMS) is not None, 120, "no tuning after it")
+    finally:
+        app.stop()

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 import numpy as np
 import viser
@@ -49,6 +50,7 @@ from .meshes import COLORS, SpringSampler, Tube, bob_glb, bob_parts, quaternion_
 DETAIL = {"fine": (8, 12), "normal": (4, 8), "light (Wi-Fi)": (2, 6)}    # samples per element, tube sides
 VIEWER_DETAIL = "viewers"   # the name of the viewers' stream in benchmarks and logs
 VIEWER_POINTS_PER_COIL = 8  # points of the viewers' spline a coil
+VIEWER_HZ = 20.0            # frames a second at most to the viewers (the server encodes a frame once per tab)
 FLOOR_Z = -0.7              # [m] the floor grid, below the paper's deepest fall
 SPRING_COLOR, CLAMP_COLOR, ROD_COLOR = (70, 110, 200), (90, 90, 100), (70, 70, 80)
 BOB_SECTIONS, SMALL_SECTIONS = 48, 16     # sides of the drawn cylinder, and of its screws and nuts (~430 vertices)
@@ -116,8 +118,8 @@ def fit_camera(camera, top: float, bottom: float) -> None:
     aspect = w / h if w and h else 16 / 9
     position, look_at = camera_pose(top, bottom, CAMERA_FOV, aspect)
     camera.fov = CAMERA_FOV
+    camera.position = position           # (a client's camera keeps its orientation: moves its look-at point too)
     camera.look_at = look_at
-    camera.position = position
     if hasattr(camera, "up_direction"):      # a client's camera (an initial camera's is ``up``)
         camera.up_direction = (0.0, 0.0, 1.0)
     else:
@@ -321,6 +323,7 @@ class ViewerScene:
         self.sampler = SpringSampler(Mesh(d.elements, d.degree),
                                      samples=int(math.ceil(s.coils * VIEWER_POINTS_PER_COIL)) + 1)
         self._bob_e: float | None = None
+        self._pushed_at = -np.inf           # time.monotonic() of the last frame pushed
         self.bob = None                     # the bob's batched glTF handle
         sc = server.scene
         sc.set_up_direction("+z")
@@ -370,6 +373,13 @@ class ViewerScene:
         return True
 
     def show(self, frame: Frame, params: Parameters, moving: bool = True) -> None:
+        """Push ``frame`` unless one was pushed less than 1 / ``VIEWER_HZ`` ago (and the nuts and the label
+        stay as they are)."""
+        now = time.monotonic()
+        due = now - self._pushed_at >= 0.98 / VIEWER_HZ
+        if not due and params.bob.eccentricity == self._bob_e and not (moving and self.status.visible):
+            return
+        self._pushed_at = now
         points = self.sampler.centreline(frame.spring)
         wxyz, pos = self._pose(frame)
         with self.server.atomic():
