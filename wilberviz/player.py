@@ -133,6 +133,7 @@ class Player(threading.Thread):
         self.shown: list[tuple[int, float]] = []
         self.pushed = 0
         self.frame: Frame | None = None          # the last frame shown
+        self.frame_generation = -1               # ... and its run
         self.initial: tuple[float, float] | None = None
         self._recorder: Recorder | None = None
         self._record_lock = threading.Lock()
@@ -201,9 +202,9 @@ class Player(threading.Thread):
                 self.scene.show(f, s.params)
                 self.contact.show(f, tl.clearance(k))
             self.scene.server.flush()
-            self.frame = f
+            self.frame, self.frame_generation = f, gen
             self.shown.append((gen, f.t))
             self.pushed += 1
             del self.shown[:-1000]
-        if plots:
-            self.readouts.show(w, self.frame, self.initial)
+        if plots:       # (until the new run's first frame, the last one shown is of the run before: not its readout)
+            self.readouts.show(w, self.frame if self.frame_generation == w.generation else None, self.initial)

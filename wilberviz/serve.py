@@ -376,7 +376,7 @@ class App:
             self.controls.gui_record.value = False
             return None
         from_start = self.controls.gui_record_start.value and w.timeline.has_start     # (issue 17: the whole run)
-        shown = self.player.frame
+        shown = self.player.frame if self.player.frame_generation == w.generation else None
         after = -math.inf if from_start or shown is None else shown.t - 1e-9
         # a model of its own: the worker steps w.model meanwhile, and the logger may solve statics on its model
         extra = {"stiffness": self.session.statics.cached_tuning(w.params)} if "stiffness" in inspect.signature(
