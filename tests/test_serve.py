@@ -699,3 +699,38 @@ def test_the_pendulum_is_drawn_at_rest_at_once_and_the_tuning_waits_for_the_firs
         wait_until(lambda: app.session.statics.cached_tuning(PARAMS) is not None, 120, "no tuning after it")
     finally:
         app.stop()
+
+
+def test_plots_that_teach_distinct_lumped_curves_the_current_e_and_symmetric_ranges(statics):
+    app = App(PARAMS, port=0, log=lambda msg: None, statics=statics)
+    try:
+        wait_until(lambda: not app.gui_mode_lo.disabled, 60, "no tuning")
+        wait_until(lambda: len(app.plot_lumped.data[0]) > 10 and len(app.plot_motion.data[0]) > 10, 60, "no plots")
+        series = [s["label"] for s in app.plot_lumped.series]
+        assert len(set(series)) == len(series), f"legend entries repeat: {series}"
+        fe = [s for s in app.plot_lumped.series if s["label"].startswith("FE")]
+        lumped = [s for s in app.plot_lumped.series if "lumped" in s["label"]]
+        assert len(fe) == 2 and len(lumped) == 2
+        assert all(app.plot_lumped.series.index(a) > app.plot_lumped.series.index(b) for a in lumped for b in fe), \
+            "the lumped curves are drawn under the FE ones"
+        for a, b in zip(fe, lumped):
+            assert a["stroke"] != b["stroke"] and a["width"] > b["width"] and b.get("dash") and not a.get("dash")
+        # the avoided crossing marks the current e: a vertical line, its series' jump at e
+        data = app.plot_crossing.data
+        marker = [s.get("scale") for s in app.plot_crossing.series].index("playhead")
+        e = PARAMS.bob.eccentricity * 1e3
+        jump = int(np.argmax(np.diff(data[marker]) > 0.5))
+        assert data[0][jump] == pytest.approx(e) and data[0][jump + 1] == pytest.approx(e)
+        text = app.gui_crossing_now.content
+        tune = app.session.statics.cached_tuning(PARAMS)
+        for needle in ("vertical line", "Closest approach", f"e = {tune.eccentricity * 1e3:.2f} mm",
+                       "Equal uncoupled frequencies", "the bob alone"):
+            assert needle in text, f"{needle!r} not in the caption:\n{text}"
+        # displacement plots: a symmetric y range of 1, 2, 5 times a power of ten, over all their curves
+        for plot, cols in ((app.plot_motion, app.plot_motion.data[1:3]), (app.plot_lumped, app.plot_lumped.data[1:5])):
+            lo, hi = plot.scales["y"]["range"]
+            m = hi / 10 ** math.floor(math.log10(hi))
+            assert lo == -hi and round(m, 9) in (1, 2, 5), plot.scales
+            assert max(np.abs(c).max() for c in cols) <= hi < 2.6 * max(np.abs(c).max() for c in cols)
+    finally:
+        app.stop()

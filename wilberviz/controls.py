@@ -255,14 +255,14 @@ PLAYHEAD = vu.Series(label="playhead", stroke="#333333", width=1.5, scale="playh
 PLAYHEAD_SCALE = vu.Scale(auto=False, range=(0.2, 0.8))
 
 
-def _plot(gui, title: str, x_label: str, series: tuple, aspect: float = 2.0, playhead: bool = True):
-    """A uPlot of ``series`` against x (and the playhead's line), both axes auto-scaled, one point at
-    the origin until data come.
+def _plot(gui, title: str, x_label: str, series: tuple, aspect: float = 2.0, playhead: bool | str = True):
+    """A uPlot of ``series`` against x (and the playhead's line, labelled ``playhead`` if a text), both
+    axes auto-scaled, one point at the origin until data come.
 
     Never zero points: viser 1.1.1's plot keeps its x range relative to the data's extent, and from an
     empty first data set (extent +-inf) that range becomes NaN for good; the tab then draws axes only,
     with no x ticks, until it is reloaded."""
-    extra = (PLAYHEAD,) if playhead else ()
+    extra = ((PLAYHEAD if playhead is True else {**PLAYHEAD, "label": playhead}),) if playhead else ()
     scales = {"x": vu.Scale(time=False, auto=True), "y": vu.Scale(auto=True)}
     if playhead:
         scales["playhead"] = PLAYHEAD_SCALE
@@ -347,17 +347,18 @@ class Controls:
                                                    "stiffnesses: computing...")
             self.gui_mode_lo = gui.add_button("Launch lower mode", disabled=True)
             self.gui_mode_hi = gui.add_button("Launch upper mode", disabled=True)
-            self.plot_lumped = _plot(gui, "FE model (solid) and lumped model (dashed)", "t [s]", (
-                vu.Series(label="FE displacement [mm]", stroke="#1f77b4", width=2),
-                vu.Series(label="lumped", stroke="#1f77b4", width=1.5, dash=(6, 4)),
-                vu.Series(label="FE twist [deg]", stroke="#d62728", width=2),
-                vu.Series(label="lumped", stroke="#d62728", width=1.5, dash=(6, 4))))
+            # the lumped curves dark, dashed and drawn last, over the FE model's wide light ones
+            self.plot_lumped = _plot(gui, "FE model (wide, light) and lumped model (dashed, dark)", "t [s]", (
+                vu.Series(label="FE displacement [mm]", stroke="#9ecae1", width=4),
+                vu.Series(label="FE twist [deg]", stroke="#f4a6a6", width=4),
+                vu.Series(label="bounce (lumped) [mm]", stroke="#08306b", width=1.5, dash=(7, 4)),
+                vu.Series(label="twist (lumped) [deg]", stroke="#67000d", width=1.5, dash=(2, 3))))
             self.plot_crossing = _plot(gui, "normal frequencies [Hz] against e [mm]: the avoided crossing", "e [mm]", (
                 vu.Series(label="lower", stroke="#1f77b4", width=2),
                 vu.Series(label="upper", stroke="#d62728", width=2),
                 vu.Series(label="bounce alone", stroke="#7f7f7f", width=1, dash=(4, 4)),
                 vu.Series(label="twist alone", stroke="#bcbd22", width=1, dash=(4, 4))), aspect=1.6,
-                playhead=False)
+                playhead="current e")
             self.gui_crossing_now = gui.add_markdown("")
         with gui.add_folder("Phase portrait and modes", expand_by_default=False) as self.phase_folder:
             self.gui_phase_info = gui.add_markdown(

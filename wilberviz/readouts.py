@@ -68,6 +68,7 @@ class Readouts:
         self._series = (controls.plot_motion.series, controls.plot_energy.series)
         self._overlaid = False
         self._phase_range: tuple[int, float, float] | None = None     # (generation, z [mm], twist [deg]) drawn
+        self._y_ranges: dict[int, float] = {}       # id of a displacement plot -> R of its y range [-R, R]
 
     def window(self) -> float:
         """The plots' window [s] (the Plot window dropdown)."""
@@ -142,7 +143,10 @@ class Readouts:
         L = s.statics.lumped(s.params)
         if L is not None and initial is not None:
             z_l, th_l = L.simulate(x, z0=initial[0], theta0=initial[1])
-            c.plot_lumped.data = (x, motion[1], z_l * 1e3, motion[2], np.degrees(th_l), motion[3])
+            lumped = (x, motion[1], motion[2], z_l * 1e3, np.degrees(th_l), motion[3])
+            with c.server.atomic():
+                self._symmetric_y(c.plot_lumped, lumped[1:5])
+                c.plot_lumped.data = lumped
         if c.plot_phase is not None:
             self._phase_and_modes(w, tl, t_now, W, L)
 
@@ -207,8 +211,19 @@ class Readouts:
                 c.plot_motion.series = self._series[0] + extra[0]
                 c.plot_energy.series = self._series[1] + extra[1]
                 self._overlaid = overlaid
+            self._symmetric_y(c.plot_motion, motion[1:3] + motion[4:])
             c.plot_motion.data = motion
             c.plot_energy.data = energy
+
+    def _symmetric_y(self, plot, columns) -> None:
+        """A displacement plot's y range: [-R, R] with R the least of 1, 2, 5 times a power of ten above
+        its curves (mm and deg), so that 0 and +-R are ticks (auto-scaled, a small swing showed one tick:
+        "0"). The scales are sent only when R changes."""
+        extent = max((float(np.max(np.abs(col))) for col in columns if len(col)), default=0.0)
+        R = nice_range(1.02 * extent) if extent > 0 else 1.0
+        if self._y_ranges.get(id(plot)) != R:
+            self._y_ranges[id(plot)] = R
+            plot.scales = {**plot.scales, "y": vu.Scale(auto=False, range=(-R, R))}
 
     def show_modes(self) -> None:
         """The Normal-modes panel: the avoided crossing over the screw (computed once) and the lumped
@@ -222,11 +237,30 @@ class Readouts:
             es = np.arange(lo, hi + 1e-9, CROSSING_STEP)     # [mm]
             self._crossing = (es, avoided_crossing(L, p.bob, es * 1e-3))
         es, x = self._crossing
-        # uPlot draws no NaN gaps here, so the current e is a line of text under the plot
-        c.plot_crossing.data = (es, x.lower, x.upper, x.bounce, x.twist)
+        e_now = p.bob.eccentricity * 1e3
+        # the current e a vertical line: the playhead's series, its jump at e (readouts.with_cursor)
+        c.plot_crossing.data = with_cursor(es, (x.lower, x.upper, x.bounce, x.twist), e_now)
         fl, fh = L.frequencies
-        c.gui_crossing_now.content = (f"**Now:** e = {p.bob.eccentricity * 1e3:.2f} mm, {fl:.4f} and {fh:.4f} Hz "
-                                      f"(closest approach of the branches at e = {x.closest_approach * 1e3:.2f} mm)")
+        gap = x.upper - x.lower
+        diff = x.bounce - x.twist                       # the dashed lines cross where it changes sign
+        k = int(np.argmax(np.sign(diff[1:]) != np.sign(diff[:-1]))) if np.any(np.sign(diff) != np.sign(diff[0])) \
+            else None
+        crossing = (es[k] + (es[k + 1] - es[k]) * diff[k] / (diff[k] - diff[k + 1])) if k is not None else None
+        tune = self.session.statics.cached_tuning(p)
+        lines = [f"**Now** (the vertical line): e = {e_now:.2f} mm, {fl:.4f} and {fh:.4f} Hz (the normal modes)."]
+        lines.append(f"**Closest approach** of the two normal frequencies (solid; they never cross): "
+                     f"{gap.min():.4f} Hz apart at e = {x.closest_approach * 1e3:.2f} mm (on this plot's "
+                     f"{CROSSING_STEP:g} mm grid).")
+        if crossing is not None:
+            lines.append(f"**Equal uncoupled frequencies** (the dashed lines, bouncing alone and twisting alone, "
+                         f"cross) at e = {crossing:.2f} mm, with a third of the wire's mass and inertia in m and I_zz.")
+        if tune is not None and tune.eccentricity is not None:
+            lines.append(f"**Tune nuts** sets e = {tune.eccentricity * 1e3:.2f} mm: equal uncoupled frequencies for "
+                         f"the bob alone (I_zz = delta m / k); the gap there is "
+                         f"{float(np.interp(tune.eccentricity * 1e3, es, gap)):.4f} Hz.")
+        lines.append("The closest approach lies a little beyond the crossing: the gap is nearly flat there, and its "
+                     "coupling term, 4 K_z_theta^2 / (m I_zz), shrinks as the nuts move out (I_zz grows).")
+        c.gui_crossing_now.content = "\n\n".join(lines)
         c.gui_modes_info.content = (
             f"Lumped model at e = {p.bob.eccentricity * 1e3:.2f} mm: modes {fl:.4f} and {fh:.4f} Hz, beat "
             f"{L.beat_period:.1f} s, at most {100 * L.exchange_fraction:.0f} % of the energy moves into twisting. "

@@ -521,6 +521,8 @@ class Mirror(threading.Thread):
                         continue
                     if copy.series != series:
                         copy.series = series
+                    if copy.scales != src.scales:          # (a displacement plot's symmetric y range)
+                        copy.scales = src.scales
                     copy.data = thinned(data)
         self.server.flush()
 
