@@ -89,7 +89,7 @@ PLAYHEAD = """(title) => {
   if (!chart) return null;
   const k = chart.series.findIndex(s => s.label === 'playhead');
   const x = chart.data[0], y = chart.data[k];
-  for (let i = 0; i < y.length; i++) if (y[i] >= 0.5) return [x[i], chart.scales.x.min, chart.scales.x.max];
+  for (let i = 0; i < y.length; i++) if (y[i] >= 0.5) return [x[i], x[0], x[x.length - 1]];
   return null;
 }"""
 MOTION, ENERGY = "displacement [mm] and twist [deg]", "energy [mJ]: bouncing and twisting, the bob's kinetic, potential"
@@ -124,7 +124,7 @@ def tab(tmp_path_factory):
         server.wait_for(rf"serving at http://127\.0\.0\.1:{port}", 120)
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         with sync_playwright() as p:
-            ctx = chromium_context(p, ARTIFACTS / "chromium-profile-timeline", viewport={"width": 1400, "height": 1000})
+            ctx = chromium_context(p, ARTIFACTS / "chromium-profile-timeline", viewport={"width": 1400, "height": 900})
             try:
                 page = ctx.new_page()
                 t = Tab(server, page, port)
@@ -141,39 +141,51 @@ def tab(tmp_path_factory):
     assert code == 0, "\n".join(server.lines[-20:])
 
 
+def at_playhead(page, title: str, t: float, tol: float = 0.006) -> bool:
+    """The plot the tab has draws its playhead line at ``t``, among its data (not at an end of them:
+    the plot shows time on both sides of a clock moved back)."""
+    x, lo, hi = playhead(page, title)
+    return abs(x - t) < tol and lo < x < hi
+
+
 def test_scrubbing_moves_the_bob_and_the_plots_playhead_to_the_chosen_time(tab):
     page = tab.page
-    wait_for(page, lambda: readout(page)[0] >= 0.8, 90, "the run did not play 0.8 s")
+    wait_for(page, lambda: readout(page)[0] >= 0.1, 90, "the run did not play")
     page.get_by_role("button", name="Pause").click()
-    bob_then = settled_bob(tab)
+    bob_then = settled_bob(tab)                         # the bob as played, at the paused clock
     tab.page.wait_for_timeout(500)                      # (the panel is written 5 times a second)
     t_then, z_then, a_then = readout(page)
     box = tab.box("Time [s]").input_value()
     assert abs(float(box) - t_then) < 0.006, f"the time box shows {box} at t = {t_then}"
-    page.get_by_role("button", name="Play").click()
-    wait_for(page, lambda: readout(page)[0] >= t_then + 0.4, 60, "the run did not play on")
-    page.get_by_role("button", name="Pause").click()
-    assert not np.allclose(settled_bob(tab), bob_then, atol=1e-4), "the bob did not move while playing"
+    # forward into what the solver computed meanwhile, then back to the moment paused at
+    slider = page.locator("xpath=//*[normalize-space(text())='Time [s]']/following::*[@role='slider'][1]")
+    later = f"{float(box) + 0.3:.3f}"
+    wait_for(page, lambda: float(slider.get_attribute("aria-valuemax")) >= float(later), 90,
+             "the solver computed nothing ahead while paused")
+    tab.type_into("Time [s]", later)
+    wait_for(page, lambda: abs(readout(page)[0] - float(later)) < 0.015, 15, f"the clock did not go to {later} s")
+    assert not np.allclose(settled_bob(tab), bob_then, atol=1e-4), "the bob did not move 0.3 s on"
+    wait_for(page, lambda: at_playhead(page, MOTION, float(later), INTERVAL / 2 + 0.001), 10,
+             f"the playhead is not at {later}: {playhead(page, MOTION)}")   # (the frame nearest the time typed)
 
-    tab.type_into("Time [s]", box)                      # back to the moment paused at
+    tab.type_into("Time [s]", box)
     wait_for(page, lambda: abs(readout(page)[0] - t_then) < 0.006, 15, f"the clock did not go back to {box} s")
     bob_now = settled_bob(tab)
     assert np.abs(bob_now - bob_then).max() < 1e-6, "the bob is not where it was at that time"
     assert readout(page) == (t_then, z_then, a_then)
     for title in (MOTION, ENERGY):
-        x, lo, hi = playhead(page, title)
-        assert abs(x - float(box)) < 0.006 and lo <= x <= hi, f"{title}: the playhead is at {x}, not {box}"
+        wait_for(page, lambda title=title: at_playhead(page, title, float(box)), 10,
+                 f"{title}: the playhead is at {playhead(page, title)}, not {box}")
 
     page.get_by_role("button", name="< frame").click()
     back = float(box) - INTERVAL
     wait_for(page, lambda: abs(float(tab.box("Time [s]").input_value()) - back) < 0.0015, 15, "no frame back")
     assert abs(readout(page)[0] - back) < 0.006
     assert np.abs(settled_bob(tab) - bob_then).max() > 1e-6, "a frame back shows the same bob"
-    assert abs(playhead(page, MOTION)[0] - (float(box) - INTERVAL)) < 0.006
+    wait_for(page, lambda: at_playhead(page, MOTION, back), 10, "the playhead did not go a frame back")
     page.get_by_role("button", name="|< start").click()
     wait_for(page, lambda: readout(page)[0] == 0.0, 15, "no jump to the start")
     assert readout(page)[1:] == (-30.0, 0.0), "the start is not the pulled-down rest"
-    page.get_by_role("button", name="Play").click()
 
 
 def expected_scenes(cache_dir: Path) -> dict:
