@@ -124,9 +124,10 @@ def tab(tmp_path_factory):
         server.wait_for(rf"serving at http://127\.0\.0\.1:{port}", 120)
         ARTIFACTS.mkdir(parents=True, exist_ok=True)
         with sync_playwright() as p:
-            ctx = chromium_context(p, ARTIFACTS / "chromium-profile-timeline", viewport={"width": 1400, "height": 900})
+            ctx = chromium_context(p, ARTIFACTS / "chromium-profile-timeline", viewport={"width": 1100, "height": 760})
             try:
                 page = ctx.new_page()
+                page.set_default_timeout(90_000)     # SwiftShader on a loaded host holds the page for seconds
                 t = Tab(server, page, port)
                 t.cache_dir = Path(cache_dir)
                 page.on("websocket", lambda ws: ws.on(
@@ -180,7 +181,7 @@ def test_scrubbing_moves_the_bob_and_the_plots_playhead_to_the_chosen_time(tab):
     page.get_by_role("button", name="< frame").click()
     back = float(box) - INTERVAL
     wait_for(page, lambda: abs(float(tab.box("Time [s]").input_value()) - back) < 0.0015, 15, "no frame back")
-    assert abs(readout(page)[0] - back) < 0.006
+    wait_for(page, lambda: abs(readout(page)[0] - back) < 0.006, 10, "the readout did not go a frame back")
     assert np.abs(settled_bob(tab) - bob_then).max() > 1e-6, "a frame back shows the same bob"
     wait_for(page, lambda: at_playhead(page, MOTION, back), 10, "the playhead did not go a frame back")
     page.get_by_role("button", name="|< start").click()
