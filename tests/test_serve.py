@@ -734,3 +734,26 @@ def test_plots_that_teach_distinct_lumped_curves_the_current_e_and_symmetric_ran
             assert max(np.abs(c).max() for c in cols) <= hi < 2.6 * max(np.abs(c).max() for c in cols)
     finally:
         app.stop()
+
+
+def test_serve_refuses_a_bad_scene_or_cache_size_in_one_line(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from wilberviz.cli import app as cli
+
+    def serve(*args):
+        r = CliRunner().invoke(cli, ["serve", "--port", "0", "--elements", "100", *args])
+        return r.exit_code, (getattr(r, "stderr", None) or r.output).strip()
+
+    code, out = serve("--preset", "tunned")
+    assert code == 2 and out == ("error: --preset tunned: no such scene: choose one of paper-nuts, tuned, detuned, "
+                                 "lower-mode, upper-mode, paper-release, or a preset file (.toml)"), out
+    code, out = serve("--preset", str(tmp_path / "mine.toml"))
+    assert code == 2 and out == f"error: preset file '{tmp_path / 'mine.toml'}' does not exist", out
+    (tmp_path / "bad.toml").write_text("[preset]\neccentricity_mm = 31\n")
+    code, out = serve("--preset", str(tmp_path / "bad.toml"))
+    assert code == 2 and "eccentricity_mm = 31 is out of range: must lie in [2.9625, 30.0375] mm" in out, out
+    monkeypatch.setenv("WILBERVIZ_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("WILBERVIZ_RUN_CACHE_SIZE", "two gigs")
+    code, out = serve("--preset", "tuned")
+    assert code == 2 and out.startswith("error: WILBERVIZ_RUN_CACHE_SIZE = 'two gigs' is not a size"), out
