@@ -72,8 +72,11 @@ def test_an_entry_round_trips_with_the_state_the_solver_goes_on_from(tmp_path):
     e = cache.load(PARAMS, st)
     assert e.frames == 12 and e.seconds == pytest.approx(meta["seconds"])
     for k in runcache.FRAME_ARRAYS:
-        assert np.array_equal(e.arrays[k], arrays[k]), k
-    assert e.arrays["spring"].dtype == np.float32 and e.arrays["energy_keys"] == arrays["energy_keys"]
+        assert np.array_equal(e.spring() if k == "spring" else e.arrays[k], arrays[k]), k
+    ring = np.zeros((20, 8, 12), np.float32)              # read straight into a bigger buffer's rows
+    e.spring(ring[:12])
+    assert np.array_equal(ring[:12], arrays["spring"]) and not ring[12:].any()
+    assert e.spring().dtype == np.float32 and e.arrays["energy_keys"] == arrays["energy_keys"]
     assert e.state_step == 77 and e.state.t == state.t and e.state.iterations == 3
     for k in runcache.STATE_ARRAYS:
         assert np.array_equal(getattr(e.state, k), getattr(state, k)), k

@@ -27,6 +27,7 @@ import math
 import threading
 import time
 import traceback
+import zipfile
 from collections import deque
 from dataclasses import dataclass, replace
 
@@ -216,14 +217,16 @@ class Timeline:
             self._clear_next = max(self._clear_next, self.first)
             return k
 
-    def load(self, arrays: dict, z_equilibrium: float) -> None:
-        """Take the frames of a run cache entry (:data:`wilberviz.runcache.FRAME_ARRAYS`) as serials from 0."""
-        n = len(arrays["t"])
+    def load(self, entry, z_equilibrium: float) -> None:
+        """Take the frames of a run cache entry (:class:`wilberviz.runcache.CachedRun`) as serials from 0,
+        the spring read straight into the ring (no second copy of it in memory)."""
+        arrays, n = entry.arrays, entry.frames
         with self._lock:
             if n > self.capacity:
                 raise ValueError(f"{n} frames do not fit a timeline of {self.capacity}")
-            self._alloc(arrays["spring"].shape[1], tuple(arrays["energy_keys"]))
-            for k in ("t", "step", "bob", "spring", "energies", "newton", "residual", "clearance"):
+            self._alloc(entry.spring_shape[1], tuple(arrays["energy_keys"]))
+            entry.spring(self._a["spring"][:n])
+            for k in ("t", "step", "bob", "energies", "newton", "residual", "clearance"):
                 self._a[k][:n] = arrays[k]
             self.z_equilibrium, self.base_step = z_equilibrium, int(arrays["step"][0])
             self._n = self._total = n
@@ -484,8 +487,12 @@ class Worker(threading.Thread):
         if entry is None or entry.frames > self.timeline.capacity:
             return None
         m = entry.meta
+        try:
+            self.timeline.load(entry, float(m["z_eq"]))     # (the frames' z_equilibrium is the bob's at rest)
+        except (OSError, ValueError, zipfile.BadZipFile):  # (gone bad since it was opened: computed instead)
+            self.timeline = Timeline(self.timeline.capacity)
+            return None
         self.z_eq, self.alpha_eq, self.E_eq = float(m["z_eq"]), float(m["alpha_eq"]), dict(m["E_eq"])
-        self.timeline.load(entry.arrays, self.z_eq)      # (the frames' z_equilibrium is the bob's at rest)
         self.source, self.cached_seconds = "cache", entry.seconds
         self.t_computed = self._t_resumed = entry.seconds
         self._cached_upto = entry.frames - 1 if entry.seconds >= CACHE_SECONDS - 1e-9 else -1

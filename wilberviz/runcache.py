@@ -27,6 +27,7 @@ import math
 import os
 import threading
 import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,18 +85,48 @@ def digest(key: dict) -> str:
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:32]
 
 
+def _npy_header(f) -> tuple[tuple, np.dtype]:
+    """(shape, dtype) of the .npy stream ``f``, read up to its data (C order only)."""
+    version = np.lib.format.read_magic(f)
+    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, fortran, dtype = read(f)
+    if fortran:
+        raise ValueError("a Fortran-ordered array")
+    return shape, dtype
+
+
 @dataclass
 class CachedRun:
-    """An entry: ``arrays`` (:data:`FRAME_ARRAYS`, one row per frame, and ``energy_keys``), ``meta``
-    (``seconds`` [s], ``z_eq`` [m], ``alpha_eq`` [rad], ``E_eq`` [J], ``error``: the one-line reason
-    where the run failed, else None) and ``state`` and ``state_step``: where the solver goes on (None
-    after a failed step)."""
+    """An entry: ``arrays`` (:data:`FRAME_ARRAYS` but the spring, one row per frame, and
+    ``energy_keys``), the spring's control points read by :meth:`spring` (straight into the caller's
+    array: a 120 s entry is 44 MB), ``meta`` (``seconds`` [s], ``z_eq`` [m], ``alpha_eq`` [rad],
+    ``E_eq`` [J], ``error``: the one-line reason where the run failed, else None) and ``state`` and
+    ``state_step``: where the solver goes on (None after a failed step)."""
 
     path: Path
     arrays: dict
     meta: dict
     state: State | None
     state_step: int | None
+    spring_shape: tuple = ()
+
+    def spring(self, out: np.ndarray | None = None) -> np.ndarray:
+        """The control points (frames, nbasis, 12) float32, into ``out`` if given (ValueError, OSError
+        or zipfile.BadZipFile if the file went bad meanwhile)."""
+        out = np.empty(self.spring_shape, np.float32) if out is None else out
+        if out.shape != self.spring_shape or out.dtype != np.float32 or not out.flags.c_contiguous:
+            raise ValueError(f"spring {self.spring_shape} float32 does not fit {out.shape} {out.dtype}")
+        with zipfile.ZipFile(self.path) as z, z.open("spring.npy") as f:
+            shape, dtype = _npy_header(f)
+            if shape != self.spring_shape or dtype != np.float32:
+                raise ValueError("the entry changed")
+            view, got = memoryview(out).cast("B"), 0
+            while got < len(view):
+                k = f.readinto(view[got:])
+                if not k:
+                    raise ValueError("a truncated entry")
+                got += k
+        return out
 
     @property
     def seconds(self) -> float:
@@ -144,7 +175,7 @@ class RunCache:
                 meta = json.loads(str(f["meta"]))
                 if meta.get("key") != key:
                     return None                       # (another run under the same digest: none here)
-                arrays = {k: f[k] for k in FRAME_ARRAYS}
+                arrays = {k: f[k] for k in FRAME_ARRAYS if k != "spring"}
                 arrays["energy_keys"] = tuple(str(k) for k in f["energy_keys"])
                 state = step = None
                 if meta.get("state") is not None:
@@ -152,8 +183,11 @@ class RunCache:
                     state = State(float(st["t"]), *(f[f"state_{k}"] for k in STATE_ARRAYS),
                                   int(st["iterations"]), float(st["residual"]))
                     step = int(st["step"])
+            with zipfile.ZipFile(path) as z, z.open("spring.npy") as f:
+                spring_shape, dtype = _npy_header(f)
             n = len(arrays["t"])
-            if n == 0 or any(len(arrays[k]) != n for k in FRAME_ARRAYS) or arrays["spring"].ndim != 3:
+            if n == 0 or any(len(arrays[k]) != n for k in arrays if k != "energy_keys") or len(spring_shape) != 3 \
+                    or spring_shape[0] != n or spring_shape[2] != 12 or dtype != np.float32:
                 raise ValueError("frame arrays of different lengths")
         except Exception:                             # a truncated or foreign file: computed again
             self._remove(path)
@@ -162,7 +196,7 @@ class RunCache:
             os.utime(path)                            # least recently used goes first
         except OSError:
             pass
-        return CachedRun(path, arrays, meta, state, step)
+        return CachedRun(path, arrays, meta, state, step, tuple(spring_shape))
 
     # -- writing -------------------------------------------------------------------------------
     def save(self, params: Parameters, settings: RunSettings, arrays: dict, meta: dict,
