@@ -311,7 +311,8 @@ def test_app_draws_a_measurement_over_the_live_plots_from_its_release():
             time.sleep(0.1)
         assert len(app.plot_motion.series) == len(app.plot_motion.data) == motion + 2
         assert len(app.plot_energy.series) == len(app.plot_energy.data) == energy + 2
-        run_t, run_z, measured_z = app.plot_motion.data[0], app.plot_motion.data[1], app.plot_motion.data[3]
+        # (t, z, twist, the playhead's cursor, measured z, measured twist): readouts.with_cursor, MEASURED_MOTION
+        run_t, run_z, measured_z = app.plot_motion.data[0], app.plot_motion.data[1], app.plot_motion.data[4]
         assert run_t[0] == 0.0 and abs(measured_z[0] - (z[0] - 0.4) * 1e3) < 2.0     # 2 mm: the noise and fit
         assert abs(run_z[0] - measured_z[0]) < 2.0, "the run does not start where the measurement does"
         assert "lumped.csv" in app.gui_measure_info.content and not app.gui_measure_clear.disabled
@@ -358,7 +359,8 @@ def test_upload_in_a_browser(tmp_path):
                 page.goto(f"http://127.0.0.1:{port}")
                 page.get_by_text("displacement =").first.wait_for(timeout=120_000)
                 page.get_by_text("Measurement", exact=True).first.click()
-                page.locator("input[type=file]").first.set_input_files(str(path))
+                # the Measurement folder's input: the panel's last file input (the preset upload is first)
+                page.locator("input[type=file]").last.set_input_files(str(path))
                 server.wait_for(r"measurement measured\.csv: release at t = 0\.00 s, 20\.0 mm", 60)
                 server.wait_for(r"restart \d+: .*start equilibrium, displacement 20\.0", 30)
                 page.get_by_text("measured displacement [mm]").first.wait_for(timeout=30_000)
