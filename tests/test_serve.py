@@ -2,9 +2,11 @@
 failures and the server's lifetime (the server's own handles, no websocket)."""
 
 import math
+import os
 import re
 import socket
 import subprocess
+import sys
 import time
 import urllib.request
 
@@ -757,3 +759,47 @@ def test_serve_refuses_a_bad_scene_or_cache_size_in_one_line(tmp_path, monkeypat
     monkeypatch.setenv("WILBERVIZ_RUN_CACHE_SIZE", "two gigs")
     code, out = serve("--preset", "tuned")
     assert code == 2 and out.startswith("error: WILBERVIZ_RUN_CACHE_SIZE = 'two gigs' is not a size"), out
+
+
+ARENAS_AFTER_RESTARTS = """
+import ctypes, os, sys, tempfile, time
+import wilberviz.serve as serve
+if sys.argv[1] == "unlimited":                    # the control: as before the fix
+    serve.limit_malloc_arenas = lambda *a: False
+from wilberviz.solver.pendulum.params import Parameters
+app = serve.App(Parameters().with_values(discretization={"elements": 100}), port=0, log=lambda m: None)
+deadline = time.monotonic() + 60
+while not app.shown and time.monotonic() < deadline:
+    time.sleep(0.1)
+for k in range(4):                                # four restarts: four worker threads, each filling a timeline
+    time.sleep(1.0)
+    app.restart(eccentricity=0.008 + 0.001 * k)
+time.sleep(1.0)
+libc = ctypes.CDLL("libc.so.6")
+libc.fopen.restype = ctypes.c_void_p
+path = tempfile.mktemp()
+f = libc.fopen(path.encode(), b"w")
+libc.malloc_info(0, ctypes.c_void_p(f))
+libc.fclose(ctypes.c_void_p(f))
+print("arenas", open(path).read().count("<heap nr="), flush=True)
+os.unlink(path)
+os._exit(0)                                       # (not app.stop(): it would wait for the tuning's solves)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc arenas")
+def test_restarts_share_two_malloc_arenas_so_the_memory_stays_flat():
+    # glibc gave every thread an arena of its own and kept what was freed in it: arena after arena
+    # filled with a run's frames (RSS 440 -> 792 MB in 55 minutes of a lecture, issue 17 item 8)
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_ARENA_MAX"}
+    runs = {mode: subprocess.Popen([sys.executable, "-c", ARENAS_AFTER_RESTARTS, mode], stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True, env=env) for mode in ("limited", "unlimited")}
+    counts = {}
+    for mode, proc in runs.items():
+        out, err = proc.communicate(timeout=180)
+        m = re.search(r"arenas (\d+)", out)
+        assert m, out + err
+        counts[mode] = int(m.group(1))
+    from wilberviz.serve import MALLOC_ARENAS
+    assert counts["limited"] <= MALLOC_ARENAS, counts
+    assert counts["unlimited"] > MALLOC_ARENAS, f"the control made no more arenas: the test cannot fail ({counts})"

@@ -29,6 +29,8 @@ run's first frame, so that it takes neither the worker's statics lock nor its CP
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import inspect
 import math
 import socket
@@ -84,6 +86,42 @@ def check_port(host: str, port: int) -> None:
         s.close()
 
 
+MALLOC_ARENAS = 2            # glibc's malloc arenas at most (see limit_malloc_arenas)
+TRIM_PERIOD = 60.0           # [s] freed heap memory is handed back to the system this often
+
+
+def _libc():
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
+        return None
+
+
+def limit_malloc_arenas(n: int = MALLOC_ARENAS) -> bool:
+    """At most ``n`` glibc malloc arenas for the threads started from now on; True if glibc took it.
+
+    glibc gives a new thread an arena of its own (up to eight per core) and keeps in it what is freed
+    there. Each restart starts a worker thread that fills its timeline with frames, later freed from
+    other threads: arena after arena filled to the size of a run and stayed so (RSS rose by ~75 MB in 6
+    minutes of restarts here, with the Python objects traced by tracemalloc flat at 113 MB). Two arenas
+    are shared by all threads, so a run reuses what the one before it freed."""
+    libc = _libc()
+    try:
+        return libc is not None and libc.mallopt(-8, n) == 1      # M_ARENA_MAX
+    except AttributeError:                 # not glibc
+        return False
+
+
+def trim_malloc() -> None:
+    """Hand the heap's free pages back to the system (glibc's malloc_trim; nothing elsewhere)."""
+    libc = _libc()
+    try:
+        if libc is not None:
+            libc.malloc_trim(0)
+    except AttributeError:
+        pass
+
+
 def shown_host(host: str) -> str:
     """The address to print for ``host``: this machine's address on the network for 0.0.0.0 or ::
     (what the students' phones open), loopback if it has none."""
@@ -124,6 +162,7 @@ class App:
         """``cache``: a :class:`~wilberviz.runcache.RunCache` (None: every run is computed); ``preset``: a
         :class:`~wilberviz.presets.Preset` to start with (once the tuning is known, if it needs it)."""
         check_port(host, port)
+        limit_malloc_arenas()                  # before the threads: the server's memory stays flat over restarts
         live = LiveSettings(eccentricity=params.bob.eccentricity, **({"dt": dt} if dt else {}))
         self.log = log
         self.record_dir = Path(record_dir)
@@ -138,6 +177,7 @@ class App:
         self.controls = Controls(self.server, params, live, self.session, self.scene, self)
         self.readouts = Readouts(self.controls, self.session)
         self.projector = Projector(self.controls)
+        self.server.on_client_disconnect(lambda client: self.projector.forget(client.client_id))
         self._add_view_buttons()
         self.mirror = Mirror(self.viewer_server, self.controls, self.projector, self.fit_view)
         self.player = Player(self.session, self.scene, self.readouts, self.controls.pending, self.restart,
@@ -470,7 +510,8 @@ class Mirror(threading.Thread):
     """Copies what the viewers' panel and the projector's readout show from the lecturer's handles
     (finished values only): the readout every ``MIRROR_PERIOD`` seconds, the live plots, thinned to
     ``VIEWER_PLOT_POINTS``, every ``VIEWER_PLOT_PERIOD``. The viewers' panel has a "Fit view" of its own
-    (for the tab that clicks it) and nothing that changes the run."""
+    (for the tab that clicks it) and nothing that changes the run. Every ``TRIM_PERIOD`` it also hands
+    freed heap memory back to the system (:func:`trim_malloc`)."""
 
     def __init__(self, server: viser.ViserServer | None, controls: Controls, projector: Projector, fit_view):
         super().__init__(name="wilberviz-mirror", daemon=True)
@@ -492,7 +533,7 @@ class Mirror(threading.Thread):
             self.plots.append((src, copy))
 
     def run(self) -> None:
-        next_plot = 0.0
+        next_plot, next_trim = 0.0, time.monotonic() + TRIM_PERIOD
         while not self._halt.wait(MIRROR_PERIOD):
             try:
                 self.tick(plots=time.monotonic() >= next_plot)
@@ -500,6 +541,9 @@ class Mirror(threading.Thread):
                 print(f"mirror: {type(exc).__name__}: {exc}")
             if time.monotonic() >= next_plot:
                 next_plot = time.monotonic() + VIEWER_PLOT_PERIOD
+            if time.monotonic() >= next_trim:  # (the runs before a restart are freed by then)
+                trim_malloc()
+                next_trim = time.monotonic() + TRIM_PERIOD
 
     def tick(self, plots: bool = True) -> None:
         text = self.controls.gui_readout.content
