@@ -717,7 +717,9 @@ def test_plots_that_teach_distinct_lumped_curves_the_current_e_and_symmetric_ran
             "the lumped curves are drawn under the FE ones"
         for a, b in zip(fe, lumped):
             assert a["stroke"] != b["stroke"] and a["width"] > b["width"] and b.get("dash") and not a.get("dash")
-        # the avoided crossing marks the current e: a vertical line, its series' jump at e
+        # the avoided crossing marks the current e: a vertical line, its series' jump at e (the sweep comes
+        # after the tuning, on its own thread: wait for it)
+        wait_until(lambda: len(app.plot_crossing.data[0]) > 2, 60, "no avoided crossing")
         data = app.plot_crossing.data
         marker = [s.get("scale") for s in app.plot_crossing.series].index("playhead")
         e = PARAMS.bob.eccentricity * 1e3
