@@ -196,7 +196,7 @@ def free_port() -> int:
 def compute_rtf(params, statics, live, seconds: float) -> None:
     from wilberviz.live import LiveSession
 
-    s = LiveSession(params, live, statics, ahead=1e9)       # never wait for the consumer
+    s = LiveSession(params, live, statics, ahead=20 * seconds)   # never waits for the consumer in ``seconds``
     try:
         while s.worker.first_frame_wall is None and s.worker.status != "failed":
             time.sleep(0.05)

@@ -696,7 +696,8 @@ def test_the_pendulum_is_drawn_at_rest_at_once_and_the_tuning_waits_for_the_firs
         assert app.scene.status.visible and app.scene.viewers.status.visible, "no 'preparing' label"
         wait_until(lambda: app.scene.moving, 120, "no first frame")
         assert app.session.statics.cached_tuning(PARAMS) is None, "the tuning came before the first frame"
-        assert not app.scene.status.visible and not app.scene.viewers.status.visible
+        assert not app.scene.status.visible
+        wait_until(lambda: not app.scene.viewers.status.visible, 5, "the viewers' label stays")
         assert any(m.startswith("equilibrium shown") for m in said), said
         wait_until(lambda: app.session.statics.cached_tuning(PARAMS) is not None, 120, "no tuning after it")
     finally:

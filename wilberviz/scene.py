@@ -311,19 +311,42 @@ class Scene:
         return True
 
 
-class ViewerScene:
+def taken(server: viser.ViserServer) -> bool:
+    """True once every tab of ``server`` has taken the messages queued so far from its broadcast buffer
+    (viser 1.1.1's window generators' cursors; True if they cannot be read): a newer update of the same
+    node can no longer replace them there, and so no frame is lost to that tab."""
+    try:
+        buf = server._websock_server._broadcast_buffer
+        last = buf.message_counter - 1
+        return all(c >= last for c in tuple(buf.generator_cursors.values()))
+    except AttributeError:
+        return True
+
+
+class ViewerScene(threading.Thread):
     """The light scene of the viewers' server (see the module's docstring): the stand, the spring as
     a spline of the wire's width (times ``thickness``), the bob a batched glTF moved per frame.
-    Written by :class:`Scene` only, under its lock."""
+
+    :meth:`show` only hands the frame over; this thread pushes the newest one, at most ``VIEWER_HZ``
+    times a second, once the lecturer's server (``lecturer``) has taken its own frame: thirty viewers'
+    tabs cost the viewers' server a burst of encoding per frame, and pushed beside the lecturer's
+    frame that burst delayed it until the next replaced it (4 of 1518 frames lost to the lecturer's
+    tab in a minute here). ``stop`` ends the thread."""
 
     def __init__(self, server: viser.ViserServer, params: Parameters, thickness: float = 1.0,
-                 stripe: bool = True):
+                 stripe: bool = True, lecturer: viser.ViserServer | None = None):
+        super().__init__(name="wilberviz-viewers", daemon=True)
         self.server, self.params, self.thickness, self.stripe = server, params, thickness, stripe
+        self.lecturer = lecturer
         d, s = params.discretization, params.spring
         self.sampler = SpringSampler(Mesh(d.elements, d.degree),
                                      samples=int(math.ceil(s.coils * VIEWER_POINTS_PER_COIL)) + 1)
         self._bob_e: float | None = None
-        self._pushed_at = -np.inf           # time.monotonic() of the last frame pushed
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._halt = threading.Event()
+        self._next: tuple[Frame, Parameters, bool] | None = None      # the newest frame handed over
+        self.pushed = 0
         self.bob = None                     # the bob's batched glTF handle
         sc = server.scene
         sc.set_up_direction("+z")
@@ -333,6 +356,7 @@ class ViewerScene:
         self.spline = self._add_spline(self.sampler.centreline(still.spring))
         self._set_bob(params, still)
         fit_camera(server.initial_camera, *view_span(params, None, "equilibrium", 0.03))
+        self.start()
 
     def _add_spline(self, points: np.ndarray):
         return self.server.scene.add_spline_catmull_rom(
@@ -340,14 +364,16 @@ class ViewerScene:
             thickness=self.params.spring.wire_diameter * self.thickness, segments=4 * (len(points) - 1))
 
     def set_thickness(self, factor: float) -> None:
-        self.thickness = factor
-        self.spline.thickness = self.params.spring.wire_diameter * factor
+        with self._lock:
+            self.thickness = factor
+            self.spline.thickness = self.params.spring.wire_diameter * factor
 
     def set_stripe(self, on: bool, params: Parameters, frame: Frame | None) -> None:
-        self.stripe = on
-        self._bob_e = None
-        with self.server.atomic():
-            self._set_bob(params, frame)
+        with self._lock:
+            self.stripe = on
+            self._bob_e = None
+            with self.server.atomic():
+                self._set_bob(params, frame)
 
     @staticmethod
     def _pose(frame: Frame | None) -> tuple[np.ndarray, np.ndarray]:
@@ -373,16 +399,38 @@ class ViewerScene:
         return True
 
     def show(self, frame: Frame, params: Parameters, moving: bool = True) -> None:
-        """Push ``frame`` unless one was pushed less than 1 / ``VIEWER_HZ`` ago (and the nuts and the label
-        stay as they are)."""
-        now = time.monotonic()
-        due = now - self._pushed_at >= 0.98 / VIEWER_HZ
-        if not due and params.bob.eccentricity == self._bob_e and not (moving and self.status.visible):
-            return
-        self._pushed_at = now
+        """Hand ``frame`` over (pushed by the thread; an older one not pushed yet is dropped)."""
+        with self._lock:
+            moving = moving or (self._next is not None and self._next[2])
+            self._next = (frame, params, moving)
+        self._wake.set()
+
+    def run(self) -> None:
+        last = -np.inf
+        while not self._halt.is_set():
+            self._wake.wait(0.5)
+            self._wake.clear()
+            if self._next is None:
+                continue
+            # at most VIEWER_HZ frames a second: the newest frame when one is due
+            self._halt.wait(max(0.0, last + 0.98 / VIEWER_HZ - time.monotonic()))
+            deadline = time.monotonic() + 0.03          # the lecturer's tabs first (at most 30 ms)
+            while self.lecturer is not None and not taken(self.lecturer) and time.monotonic() < deadline:
+                self._halt.wait(0.001)
+            with self._lock:
+                job, self._next = self._next, None
+            if job is None or self._halt.is_set():
+                continue
+            last = time.monotonic()
+            try:
+                self._push(*job)
+            except Exception as exc:            # a viewers' frame must not stop the stream
+                print(f"viewers: {type(exc).__name__}: {exc}")
+
+    def _push(self, frame: Frame, params: Parameters, moving: bool) -> None:
         points = self.sampler.centreline(frame.spring)
         wxyz, pos = self._pose(frame)
-        with self.server.atomic():
+        with self._lock, self.server.atomic():
             if not self._set_bob(params, frame):
                 self.bob.batched_wxyzs = wxyz
                 self.bob.batched_positions = pos
@@ -390,3 +438,10 @@ class ViewerScene:
             if moving and self.status.visible:
                 self.status.visible = False
         self.server.flush()
+        self.pushed += 1
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._halt.set()
+        self._wake.set()
+        if self.is_alive():
+            self.join(timeout)

@@ -172,7 +172,8 @@ class App:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
         self.viewer_server = self._viewer_server(host, self.port, viewers)
-        viewer_scene = ViewerScene(self.viewer_server, params) if self.viewer_server is not None else None
+        viewer_scene = (ViewerScene(self.viewer_server, params, lecturer=self.server)
+                        if self.viewer_server is not None else None)
         self.scene = Scene(self.server, params, viewers=viewer_scene)
         self.controls = Controls(self.server, params, live, self.session, self.scene, self)
         self.readouts = Readouts(self.controls, self.session)
@@ -449,6 +450,8 @@ class App:
         self._halt.set()
         self.player.stop(5.0)
         self.mirror.stop(5.0)
+        if self.scene.viewers is not None:
+            self.scene.viewers.stop(5.0)
         self.controls.stop()
         self._equilibrium_thread.join(30.0)
         self._tuning_thread.join(30.0)
