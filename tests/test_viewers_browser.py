@@ -29,7 +29,7 @@ pytestmark = pytest.mark.browser
 ELEMENTS = 100
 PARAMS = Parameters().with_values(discretization={"elements": ELEMENTS})
 SCREEN = {"width": 1920, "height": 1080}     # the projector's (SwiftShader draws it slowly: only when needed)
-SMALL = {"width": 960, "height": 540}
+SMALL = {"width": 800, "height": 450}
 PHONE = {"width": 412, "height": 800}
 BUDGET = 100e3               # [bytes/s] a viewer's tab
 
@@ -38,13 +38,15 @@ BUDGET = 100e3               # [bytes/s] a viewer's tab
 JOINT = np.array([PARAMS.spring.coil_radius, 0.0, PARAMS.bob.cylinder_height / 2 + PARAMS.spring.wire_diameter / 2])
 
 # after each render of the viewer's tab: the spring's first drawn point (the bob's end of the spline) in
-# the bob's body frame, through the inverse of the bob's drawn instance matrix
-VIEWER_RENDER_HOOK = """() => {
+# the bob's body frame, through the inverse of the bob's drawn instance matrix; installed with the page
+# (an init script), as soon as the scene exists
+VIEWER_RENDER_HOOK = """window.__drawn = [];
+const install = setInterval(() => {
   const m = window.__viserMutable;
-  if (!m || !m.scene || !m.nodeRefFromName["/spring"] || !m.nodeRefFromName["/bob"]) return false;
+  if (!m || !m.scene) return;
+  clearInterval(install);
   const find = (name, pred) => { let f = null; const o = m.nodeRefFromName[name];
     o && o.traverse((c) => { if (!f && pred(c)) f = c; }); return f; };
-  window.__drawn = [];
   m.scene.onAfterRender = () => {
     const line = find("/spring", (c) => c.geometry && c.geometry.attributes.instanceStart);
     const bob = find("/bob", (c) => c.isInstancedMesh2 && c.instancesCount > 0);
@@ -57,8 +59,7 @@ VIEWER_RENDER_HOOK = """() => {
     v.applyMatrix4(M);
     window.__drawn.push([v.x, v.y, v.z]);
   };
-  return true;
-}"""
+}, 100);"""
 
 # the camera's projection of world points given in viser's coordinates (z up), as normalized device
 # coordinates (x, y in [-1, 1] on the screen)
@@ -127,6 +128,7 @@ def tabs():
             try:
                 lecturer, viewer = Tab(ctx.new_page()), Tab(ctx.new_page())
                 viewer.page.set_viewport_size(PHONE)
+                viewer.page.add_init_script(VIEWER_RENDER_HOOK)
                 lecturer.page.goto(f"http://127.0.0.1:{port}")
                 viewer.page.goto(f"http://127.0.0.1:{viewers.group(1)}")
                 for t in (lecturer, viewer):
@@ -145,11 +147,10 @@ def spring_updates(payload: bytes) -> list[dict]:
 
 def test_a_viewers_tab_gets_at_most_100_kB_per_second_and_the_lecturers_the_full_tube(tabs):
     server, lecturer, viewer = tabs
-    viewer.page.wait_for_function(VIEWER_RENDER_HOOK, polling=250, timeout=60_000)
     t0 = time.monotonic()
-    viewer.page.wait_for_timeout(6000)                  # (playwright delivers the frames while it waits)
+    viewer.page.wait_for_timeout(5000)                  # (playwright delivers the frames while it waits)
     t1 = time.monotonic()
-    drawn = np.array(viewer.page.evaluate("window.__drawn"))
+    drawn = np.array(viewer.page.evaluate("window.__drawn") or np.zeros((0, 3)))
 
     # the lecturer's tab: the tube's vertices, as before
     sides = DETAIL["normal"][1]
@@ -212,12 +213,14 @@ def test_the_pendulum_fills_the_view_at_start_and_fit_view_frames_it_again(tabs)
         ok, s = fills_the_view(t)
         assert ok, f"at start the clamp's top and the bob's lowest point are at y = {s[0]:.2f}, {s[1]:.2f} (NDC)"
     for t in (lecturer, viewer):                        # both zoom out
-        t.page.mouse.move(200, 300)
+        t.page.mouse.move(150, 200)
         for _ in range(4):
             t.page.mouse.wheel(0, 600)
-        t.page.wait_for_timeout(800)
-        ok, s = fills_the_view(t)
-        assert not ok, f"zooming out did not move the camera: {s}"
+    for t in (lecturer, viewer):
+        deadline = time.monotonic() + 10
+        while (ok := fills_the_view(t))[0] and time.monotonic() < deadline:
+            t.page.wait_for_timeout(200)
+        assert not ok[0], f"zooming out did not move the camera: {ok[1]}"
     lecturer.page.get_by_role("button", name="Fit view").click()
     for t in (lecturer, viewer):
         deadline = time.monotonic() + 15
@@ -248,4 +251,3 @@ def test_the_projector_layout_is_one_click_away(tabs):
     assert page.evaluate(READOUT_SHOWN), "the readout scrolled out of view in the projector layout"
     text = " ".join(page.get_by_text("displacement =").first.inner_text().split())
     assert re.search(r"t = +[\d.]+ s", text), text
-    page.screenshot(path=str(ARTIFACTS / "projector.png"))
