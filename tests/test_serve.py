@@ -806,3 +806,24 @@ def test_restarts_share_two_malloc_arenas_so_the_memory_stays_flat():
     from wilberviz.serve import MALLOC_ARENAS
     assert counts["limited"] <= MALLOC_ARENAS, counts
     assert counts["unlimited"] > MALLOC_ARENAS, f"the control made no more arenas: the test cannot fail ({counts})"
+
+
+def test_no_environment_map_to_prefilter_a_tab_is_lit_by_two_lights(statics):
+    # a tab prefilters an environment map (PMREM) right after it connects: without a GPU (headless
+    # Chromium) that froze it for ~11 s here, ~40 s on a slower host (issue 17, item 7)
+    from test_serve_browser import decode
+
+    app = App(PARAMS, port=0, log=lambda msg: None, statics=statics)
+    tabs = [ScriptedTab(app.port), ScriptedTab(app.viewer_port)]
+    try:
+        time.sleep(3.0)
+    finally:
+        for t in tabs:
+            t.close()
+        app.stop()
+    for t in tabs:
+        messages = [m for _, p in t.received for m in decode(p)]
+        env = [m for m in messages if m["type"] == "EnvironmentMapMessage"]
+        assert env and env[-1]["hdri_data"] is None, "an environment map is sent"
+        lights = {m["type"] for m in messages if m["type"].endswith("LightMessage")}
+        assert {"HemisphereLightMessage", "DirectionalLightMessage"} <= lights, lights

@@ -22,7 +22,9 @@ The spline's points and the instance's pose are both props of their nodes, appli
 re-render (not node poses, applied a frame earlier), in one atomic message: the spline's first point
 (xi = 0) stays at the bob's attachment point.
 
-**At once.** Before the first frame both scenes draw the pendulum at rest (:func:`resting_frame`: a
+**At once.** The scenes are lit by two lights, not an environment map (:func:`add_stand`: prefiltering
+one froze a tab without a GPU for ~11 s after it connected). Before the first frame both scenes draw
+the pendulum at rest (:func:`resting_frame`: a
 helix from the clamp to the bob's equilibrium estimated from the linear spring rate), then the
 computed equilibrium (:meth:`Scene.show_still`), then the run; a label says the run is being prepared.
 
@@ -151,7 +153,16 @@ def resting_frame(params: Parameters, z_bob: float | None = None) -> Frame:
 
 
 def add_stand(scene_api, params: Parameters) -> None:
-    """The clamp, its rod and the floor grid (static)."""
+    """The lights, the clamp, its rod and the floor grid (static).
+
+    A sky light and a key light replace viser's default environment map: the browser prefilters an
+    environment map (PMREM) right after a tab connects, and without a GPU (headless Chromium's
+    SwiftShader) that froze the tab for ~11 s here, ~40 s on a slower host (issue 17, item 7)."""
+    scene_api.configure_environment_map(hdri=None)
+    scene_api.add_light_hemisphere("/lights/sky", sky_color=(255, 255, 255), ground_color=(120, 110, 100),
+                                   intensity=1.6)
+    scene_api.add_light_directional("/lights/key", color=(255, 255, 255), intensity=2.2,
+                                    wxyz=(0.85, 0.35, -0.35, 0.15), cast_shadow=False)
     top = np.array([0.0, 0.0, params.spring.height])
     scene_api.add_box("/clamp", color=CLAMP_COLOR, dimensions=CLAMP_SIZE, position=top + (0, 0, CLAMP_SIZE[2] / 2))
     scene_api.add_box("/clamp/rod", color=ROD_COLOR, dimensions=ROD_SIZE,
