@@ -139,25 +139,6 @@ def _scatter_point(fe, pg, Ng, dNg, wg, nn):
 
 
 @nb.njit(cache=True, nogil=True)
-def strain_energy(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK):
-    """E = int W J dxi (paper eq. (2)) alone: the energy read-out after a step, without forces."""
-    ne, ng, nn = N.shape
-    E = 0.0
-    rp = np.zeros(3)
-    d = np.zeros((3, 3))
-    dp = np.zeros((3, 3))
-    pg = np.zeros((7, 3))
-    for e in range(ne):
-        for g in range(ng):
-            wg = w[e, g]
-            if wg == 0.0:
-                continue
-            _fill_point_fields(q, eldof[e], N[e, g], dN[e, g], nn, rp, d, dp)
-            E += _elastic_point(rp, d, dp, kG[e, g], kK[e, g], Gam0[e, g], Kap0[e, g], J[e, g], wg, pg)
-    return E
-
-
-@nb.njit(cache=True, nogil=True)
 def internal_forces(q, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, nq):
     """f_int = -dE/dq with E = int W J dxi (paper eq. (2)), and the strain energy E: the elastic part
     of :func:`residual_forces` (no constraint terms).
@@ -412,6 +393,8 @@ def residual_forces(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, nq, 
     dp = np.zeros((3, 3))
     pg = np.zeros((7, 3))
     L = np.zeros((3, 3))
+    gp = np.zeros(6)
+    lam = np.zeros(6)
     fe = np.zeros(12 * nn)
     for e in range(ne):
         fe[:] = 0.0
@@ -426,19 +409,23 @@ def residual_forces(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, nq, 
             E += _elastic_point(rp, d, dp, kG[e, g], kK[e, g], Gam0[e, g], Kap0[e, g], Jg, wg, pg)
             if g < n_ortho:
                 # eq. (4): g_(A,p) += w N_A (d_i.d_j - delta_ij); W la on d_i: -w N_b sum_j L_ij d_j
-                L[:, :] = 0.0
+                # (the pairs' values once per point; the multiplier interpolated once per pair)
+                for p in range(6):
+                    i, j = PAIRS[p, 0], PAIRS[p, 1]
+                    gp[p] = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2] - (1.0 if i == j else 0.0)
+                    lam[p] = 0.0
                 for a in range(nn):
                     base = 6 * (e + a)
                     for p in range(6):
-                        i, j = PAIRS[p, 0], PAIRS[p, 1]
-                        v = d[i, 0] * d[j, 0] + d[i, 1] * d[j, 1] + d[i, 2] * d[j, 2] - (1.0 if i == j else 0.0)
-                        gv[base + p] += wg * Ng[a] * v
-                        lv = Ng[a] * la[base + p]
-                        if i == j:
-                            L[i, i] += 2.0 * lv
-                        else:
-                            L[i, j] += lv
-                            L[j, i] += lv
+                        gv[base + p] += wg * Ng[a] * gp[p]
+                        lam[p] += Ng[a] * la[base + p]
+                for p in range(6):
+                    i, j = PAIRS[p, 0], PAIRS[p, 1]
+                    if i == j:
+                        L[i, i] = 2.0 * lam[p]
+                    else:
+                        L[i, j] = lam[p]
+                        L[j, i] = lam[p]
                 for i in range(3):
                     for x in range(3):
                         pg[1 + i, x] -= L[i, 0] * d[0, x] + L[i, 1] * d[1, x] + L[i, 2] * d[2, x]
@@ -656,3 +643,142 @@ def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me,
                 for x in range(12):
                     for y in range(12):
                         blk[x, y] += A[12 * a + x, 12 * b + y]
+
+
+
+# ---------------------------------------------------------------------------------------------------
+# the residual point by point across the elements (struct of arrays)
+
+
+def point_major(rule: tuple) -> tuple:
+    """The strain-energy table (N, dN, w, J, Gamma0, K0, kG, kK) with the element axis last, as
+    :func:`residual_points` reads it: (ng, p+1, ne) for N and dN, (ng, ne) for w and J, (ng, 3, ne)
+    for the rest."""
+    return tuple(np.ascontiguousarray(np.moveaxis(a, 0, -1)) for a in rule)
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _at_points(NT, dNT, QT, g, c0, c1, X, dX):
+    """X[c] = sum_a N_a Q[c, e + a], dX[c] likewise with dN_a, for the rows c0..c1-1 (all elements e)."""
+    nn, ne = NT.shape[1], NT.shape[2]
+    for c in range(c0, c1):
+        for e in range(ne):
+            s = 0.0
+            t = 0.0
+            for a in range(nn):
+                s += NT[g, a, e] * QT[c, e + a]
+                t += dNT[g, a, e] * QT[c, e + a]
+            X[c, e] = s
+            dX[c, e] = t
+
+
+@nb.njit(cache=True, nogil=True, fastmath={"contract"})
+def residual_points(q, la, NT, dNT, wT, JT, G0T, K0T, kGT, kKT, n_ortho, forces):
+    """:func:`residual_forces` (``f_int + W la``, ``g``, E; eqs. (2) and (4)) on a B-spline mesh
+    (element e reads control points e..e+p), the element loop turned inside out: at each point of the
+    rule every element at once, each quantity an array over the elements, so that the loops run along
+    contiguous memory and LLVM vectorizes them. The table is :func:`point_major`'s. ``forces`` False:
+    E alone (the energy read-out); an empty ``la``: no constraint terms (g is then empty).
+
+    The same sums as :func:`residual_forces` in another order: equal to rounding.
+    """
+    ng, nn, ne = NT.shape
+    nnodes = ne + nn - 1
+    with_la = la.shape[0] > 0
+    QT = np.empty((12, nnodes))
+    for A in range(nnodes):
+        for c in range(12):
+            QT[c, A] = q[12 * A + c]
+    LT = np.empty((6, nnodes))
+    for A in range(nnodes if with_la else 0):
+        for p in range(6):
+            LT[p, A] = la[6 * A + p]
+    FT = np.zeros((12, nnodes))
+    GT = np.zeros((6, nnodes))
+    X = np.empty((12, ne))           # r, d_1, d_2, d_3 at the point, per element (rows 0-2 unused)
+    dX = np.empty((12, ne))          # r', d_1', d_2', d_3'
+    WN = np.empty((3, ne))           # w n_i
+    HM = np.empty((3, ne))           # w m_i / 2
+    WL = np.zeros((6, ne))           # w Lambda_p (the multiplier at the point, L_ii = 2 la_ii)
+    V = np.empty((6, ne))            # w (d_i.d_j - delta_ij)
+    P = np.empty((12, ne))           # w d(JW)/d(r, d_i): the weights of N_a in the scatter
+    dP = np.empty((12, ne))          # w d(JW)/d(r', d_i'): the weights of dN_a
+    Ee = np.zeros(ne)
+    for g in range(ng):
+        _at_points(NT, dNT, QT, g, 0, 12, X, dX)
+        ortho = with_la and g < n_ortho
+        for e in range(ne):
+            w, iJ = wT[g, e], 1.0 / JT[g, e]
+            r0, r1, r2 = dX[0, e], dX[1, e], dX[2, e]
+            a0, a1, a2 = X[3, e], X[4, e], X[5, e]
+            b0, b1, b2 = X[6, e], X[7, e], X[8, e]
+            c0, c1, c2 = X[9, e], X[10, e], X[11, e]
+            pa0, pa1, pa2 = dX[3, e], dX[4, e], dX[5, e]
+            pb0, pb1, pb2 = dX[6, e], dX[7, e], dX[8, e]
+            pc0, pc1, pc2 = dX[9, e], dX[10, e], dX[11, e]
+            G1 = (r0 * a0 + r1 * a1 + r2 * a2) * iJ - G0T[g, 0, e]
+            G2 = (r0 * b0 + r1 * b1 + r2 * b2) * iJ - G0T[g, 1, e]
+            G3 = (r0 * c0 + r1 * c1 + r2 * c2) * iJ - G0T[g, 2, e]
+            # K_i = (d_k.d_j' - d_j.d_k') / 2J for (i, j, k) cyclic
+            K1 = 0.5 * iJ * (c0 * pb0 + c1 * pb1 + c2 * pb2 - b0 * pc0 - b1 * pc1 - b2 * pc2) - K0T[g, 0, e]
+            K2 = 0.5 * iJ * (a0 * pc0 + a1 * pc1 + a2 * pc2 - c0 * pa0 - c1 * pa1 - c2 * pa2) - K0T[g, 1, e]
+            K3 = 0.5 * iJ * (b0 * pa0 + b1 * pa1 + b2 * pa2 - a0 * pb0 - a1 * pb1 - a2 * pb2) - K0T[g, 2, e]
+            n1, n2, n3 = kGT[g, 0, e] * G1, kGT[g, 1, e] * G2, kGT[g, 2, e] * G3
+            m1, m2, m3 = kKT[g, 0, e] * K1, kKT[g, 1, e] * K2, kKT[g, 2, e] * K3
+            Ee[e] += 0.5 * w * (n1 * G1 + n2 * G2 + n3 * G3 + m1 * K1 + m2 * K2 + m3 * K3) / iJ
+            WN[0, e], WN[1, e], WN[2, e] = w * n1, w * n2, w * n3
+            HM[0, e], HM[1, e], HM[2, e] = 0.5 * w * m1, 0.5 * w * m2, 0.5 * w * m3
+        if ortho:
+            for p in range(6):
+                Lp = WL[p]
+                for e in range(ne):
+                    s = 0.0
+                    for a in range(nn):
+                        s += NT[g, a, e] * LT[p, e + a]
+                    Lp[e] = (2.0 if p < 3 else 1.0) * wT[g, e] * s
+            for e in range(ne):
+                w = wT[g, e]
+                for p in range(6):
+                    i, j = PAIRS[p, 0], PAIRS[p, 1]
+                    V[p, e] = w * (X[3 + 3 * i, e] * X[3 + 3 * j, e] + X[4 + 3 * i, e] * X[4 + 3 * j, e]
+                                   + X[5 + 3 * i, e] * X[5 + 3 * j, e] - (1.0 if i == j else 0.0))
+            for p in range(6):
+                for a in range(nn):
+                    for e in range(ne):
+                        GT[p, e + a] += NT[g, a, e] * V[p, e]
+        if not forces:
+            continue
+        # the point gradients, a row (coordinate) at a time: eq. (2) and, with WL, the W la of eq. (4)
+        for x in range(3):
+            for e in range(ne):
+                r, a, b, c = dX[x, e], X[3 + x, e], X[6 + x, e], X[9 + x, e]
+                pa, pb, pc = dX[3 + x, e], dX[6 + x, e], dX[9 + x, e]
+                h1, h2, h3 = HM[0, e], HM[1, e], HM[2, e]
+                dP[x, e] = WN[0, e] * a + WN[1, e] * b + WN[2, e] * c
+                P[x, e] = 0.0
+                P[3 + x, e] = (WN[0, e] * r + h2 * pc - h3 * pb
+                               - (WL[0, e] * a + WL[3, e] * b + WL[4, e] * c))
+                P[6 + x, e] = (WN[1, e] * r + h3 * pa - h1 * pc
+                               - (WL[3, e] * a + WL[1, e] * b + WL[5, e] * c))
+                P[9 + x, e] = (WN[2, e] * r + h1 * pb - h2 * pa
+                               - (WL[4, e] * a + WL[5, e] * b + WL[2, e] * c))
+                dP[3 + x, e] = h3 * b - h2 * c
+                dP[6 + x, e] = h1 * c - h3 * a
+                dP[9 + x, e] = h2 * a - h1 * b
+        if ortho:
+            for p in range(6):
+                for e in range(ne):
+                    WL[p, e] = 0.0
+        for c in range(12):
+            for a in range(nn):
+                for e in range(ne):
+                    FT[c, e + a] -= NT[g, a, e] * P[c, e] + dNT[g, a, e] * dP[c, e]
+    f = np.empty(12 * nnodes)
+    for A in range(nnodes):
+        for c in range(12):
+            f[12 * A + c] = FT[c, A]
+    gv = np.empty(6 * nnodes if with_la else 0)
+    for A in range(nnodes if with_la else 0):
+        for p in range(6):
+            gv[6 * A + p] = GT[p, A]
+    return f, gv, Ee.sum()

@@ -45,6 +45,8 @@ from ..discretization.bspline import Mesh, Quadrature
 from . import _beam_kernels as kern
 from .base import Part
 
+_NO_LA = np.zeros(0)       # residual_points without constraint terms
+
 
 @dataclass(frozen=True)
 class CrossSection:
@@ -118,6 +120,9 @@ class DirectorBeam(Part):
             raise ValueError(f"axial_shear_rule = {axial_shear_rule!r}: must be 'reduced' or 'full'")
         self._energy_rule = self._combined_rule(rules)
         self._n_ortho = mesh.quadrature.w.shape[1]     # the energy table starts with the full rule
+        if not np.array_equal(mesh.elnodes, np.arange(mesh.elements)[:, None] + np.arange(nn)[None, :]):
+            raise ValueError("the mesh's element e must read control points e..e+p (a B-spline mesh)")
+        self._point_rule = kern.point_major(self._energy_rule)    # the same table for residual_points
         self.Gamma0, self.K0 = self.strains(self.q0)
         self._pat_qq = element_pattern(self.eldof)
         self._pat_g = element_pattern(self.ella, self.eldof)
@@ -213,9 +218,9 @@ class DirectorBeam(Part):
 
     def residual(self, t, q, u, a, la, load: float = 1.0):
         """M a - f_int - load f_grav - W la and g in one compiled pass
-        (:func:`wilberviz.solver.parts._beam_kernels.residual_forces`; the Part default calls five functions)."""
-        f, g, _ = kern.residual_forces(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof,
-                                       *self._energy_rule, self._n_ortho, self.nq, self.nla)
+        (:func:`wilberviz.solver.parts._beam_kernels.residual_points`; the Part default calls five functions)."""
+        f, g, _ = kern.residual_points(np.ascontiguousarray(q), np.ascontiguousarray(la), *self._point_rule,
+                                       self._n_ortho, True)
         R = self._M_csr @ a
         R -= f
         if load != 0.0:
@@ -256,7 +261,7 @@ class DirectorBeam(Part):
         return [(*self._pat_band, band.reshape(-1), 1.0)], (*self._pat_g_compact, Ge.reshape(-1))
 
     def strain_energy(self, q) -> float:
-        return kern.strain_energy(np.ascontiguousarray(q), self.eldof, *self._energy_rule)
+        return kern.residual_points(np.ascontiguousarray(q), _NO_LA, *self._point_rule, self._n_ortho, False)[2]
 
     def energies(self, t, q, u):
         E_kin = 0.5 * u @ (self._M_csr @ u)
