@@ -14,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -38,13 +39,13 @@ class Server:
     """`wilberviz serve` as a child process (``args``: more of its options); its stdout lines are
     collected by a thread."""
 
-    def __init__(self, port: int, *args: str):
+    def __init__(self, port: int, *args: str, env: dict | None = None):
         self.lines: list[str] = []
         exe = Path(sys.executable).with_name("wilberviz")
         cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "wilberviz.cli"]
         self.proc = subprocess.Popen(cmd + ["serve", "--port", str(port), *args],
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
-                                     start_new_session=True)
+                                     start_new_session=True, env={**os.environ, **(env or {})})
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self):
@@ -82,6 +83,28 @@ def chromium_context(playwright, profile: Path, **kw):
                                                          args=CHROMIUM_ARGS, **kw)
 
 
+@contextmanager
+def served(profile: str, *args: str, viewport: dict, env: dict | None = None):
+    """`wilberviz serve` (more options ``args``, environment ``env``) on a free port once it prints its
+    URL, and a headless Chromium context with its profile in ARTIFACTS/``profile``: yields
+    ``(server, port, context)``, then closes both; Ctrl-C must stop the server cleanly."""
+    sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
+    port = free_port()
+    server = Server(port, *args, env=env)
+    try:
+        server.wait_for(rf"serving at http://127\.0\.0\.1:{port}", 120)
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        with sync_playwright() as p:
+            ctx = chromium_context(p, ARTIFACTS / profile, viewport=viewport)
+            try:
+                yield server, port, ctx
+            finally:
+                ctx.close()
+    finally:
+        code = server.stop()
+    assert code == 0, f"Ctrl-C did not stop the server cleanly (exit {code}):\n" + "\n".join(server.lines[-20:])
+
+
 def readout(page) -> tuple[float, float, float]:
     text = page.get_by_text("displacement =").first.inner_text()
     m = READOUT.search(" ".join(text.split()))
@@ -90,55 +113,42 @@ def readout(page) -> tuple[float, float, float]:
 
 
 def test_serve_in_a_browser():
-    sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
-    port = free_port()
-    server = Server(port)
-    try:
-        server.wait_for(rf"serving at http://127\.0\.0\.1:{port}", 120)
-        ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        with sync_playwright() as p:
-            ctx = chromium_context(p, ARTIFACTS / "chromium-profile", viewport={"width": 1400, "height": 900})
-            try:
-                page = ctx.new_page()
-                page.goto(f"http://127.0.0.1:{port}")
-                page.get_by_text("displacement =").first.wait_for(timeout=120_000)
-                t1, z1, a1 = readout(page)
-                deadline = time.monotonic() + 60        # a cold numba cache compiles for a few seconds
-                time.sleep(4.0)
-                while (t2 := readout(page)[0]) <= t1 + 0.5 and time.monotonic() < deadline:
-                    time.sleep(0.2)
-                t2, z2, a2 = readout(page)
-                assert t2 > t1, "the simulated time on the page did not advance"
-                assert (z2, a2) != (z1, a1), "the bob's pose streamed to the page did not change"
-                page.screenshot(path=str(ARTIFACTS / "serve.png"))
-                # let the first run play 2 s, so that a restarted run's clock is recognisably below it
-                deadline = time.monotonic() + 60
-                while (t_old := readout(page)[0]) < 2.0 and time.monotonic() < deadline:
-                    time.sleep(0.2)
+    with served("chromium-profile", viewport={"width": 1400, "height": 900}) as (server, port, ctx):
+        page = ctx.new_page()
+        page.goto(f"http://127.0.0.1:{port}")
+        page.get_by_text("displacement =").first.wait_for(timeout=120_000)
+        t1, z1, a1 = readout(page)
+        deadline = time.monotonic() + 60        # a cold numba cache compiles for a few seconds
+        time.sleep(4.0)
+        while (t2 := readout(page)[0]) <= t1 + 0.5 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        t2, z2, a2 = readout(page)
+        assert t2 > t1, "the simulated time on the page did not advance"
+        assert (z2, a2) != (z1, a1), "the bob's pose streamed to the page did not change"
+        page.screenshot(path=str(ARTIFACTS / "serve.png"))
+        # let the first run play 2 s, so that a restarted run's clock is recognisably below it
+        deadline = time.monotonic() + 60
+        while (t_old := readout(page)[0]) < 2.0 and time.monotonic() < deadline:
+            time.sleep(0.2)
 
-                slider = page.get_by_role("slider").first      # the nut eccentricity [mm]
-                before = float(slider.get_attribute("aria-valuenow"))
-                slider.focus()
-                for _ in range(4):
-                    page.keyboard.press("ArrowRight")
-                expected = before + 4 * 0.05
-                page.wait_for_function(
-                    "v => Math.abs(parseFloat(document.querySelector('[role=slider]')"
-                    ".getAttribute('aria-valuenow')) - v) < 1e-6",
-                    arg=expected, timeout=10_000)
-                # each pause longer than the debounce restarts the run; the last restart has the final value
-                server.wait_for(rf"restart \d+: eccentricity {expected:.2f} mm", 30)
-                page.get_by_text(f"e = {expected:.2f} mm").first.wait_for(timeout=30_000)
-                t3, _, _ = readout(page)
-                time.sleep(3.0)
-                t4, z4, a4 = readout(page)
-                assert t3 < t_old, "the page still shows the old run's clock"
-                assert t4 > t3, "the restarted run does not play"
-            finally:
-                ctx.close()
-    finally:
-        code = server.stop()
-    assert code == 0, f"Ctrl-C did not stop the server cleanly (exit {code}):\n" + "\n".join(server.lines[-20:])
+        slider = page.get_by_role("slider").first      # the nut eccentricity [mm]
+        before = float(slider.get_attribute("aria-valuenow"))
+        slider.focus()
+        for _ in range(4):
+            page.keyboard.press("ArrowRight")
+        expected = before + 4 * 0.05
+        page.wait_for_function(
+            "v => Math.abs(parseFloat(document.querySelector('[role=slider]')"
+            ".getAttribute('aria-valuenow')) - v) < 1e-6",
+            arg=expected, timeout=10_000)
+        # each pause longer than the debounce restarts the run; the last restart has the final value
+        server.wait_for(rf"restart \d+: eccentricity {expected:.2f} mm", 30)
+        page.get_by_text(f"e = {expected:.2f} mm").first.wait_for(timeout=30_000)
+        t3, _, _ = readout(page)
+        time.sleep(3.0)
+        t4, z4, a4 = readout(page)
+        assert t3 < t_old, "the page still shows the old run's clock"
+        assert t4 > t3, "the restarted run does not play"
     assert any("stopped" == line.strip() for line in server.lines)
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # like any server: TIME_WAIT is free

@@ -319,6 +319,17 @@ def test_the_status_line_tells_the_speed_achieved_and_the_time_banked_while_paus
         app.stop()
 
 
+def test_serve_paused_shows_the_start_while_the_solver_computes_ahead(statics):
+    app = App(PARAMS, port=0, log=lambda msg: None, statics=statics, paused=True)
+    try:
+        wait_until(lambda: app.session.buffered() > 1.0, 60, "nothing computed ahead")
+        time.sleep(0.5)
+        assert app.session.t == 0.0 and app.gui_play.label == "Play"
+        assert re.search(r"\*\*Paused:\*\* [\d.]+ s computed ahead", app.gui_readout.content), app.gui_readout.content
+    finally:
+        app.stop()
+
+
 # -- issue 18: the timeline, the scenes, the phase portrait, the coils that pass through each other ----------------
 @pytest.mark.slow
 def test_the_timeline_keeps_the_run_for_scrubbing_and_a_failed_step_keeps_it(statics, monkeypatch):

@@ -19,7 +19,7 @@ import msgspec
 import numpy as np
 import pytest
 import zstandard
-from test_browser import ARTIFACTS, Server, chromium_context, free_port
+from test_browser import served
 
 from wilberviz.meshes import bob_parts
 from wilberviz.scene import DETAIL
@@ -156,28 +156,19 @@ class Tab:
 
 
 @pytest.fixture(scope="module")
-def tab():
-    sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
-    port = free_port()
-    server = Server(port, "--elements", str(ELEMENTS))
-    try:
-        server.wait_for(rf"serving at http://127\.0\.0\.1:{port}", 120)
-        ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        with sync_playwright() as p:
-            ctx = chromium_context(p, ARTIFACTS / "chromium-profile-serve", viewport={"width": 1400, "height": 900})
-            try:
-                page = ctx.new_page()
-                t = Tab(server, page, port)
-                page.on("websocket", lambda ws: ws.on(
-                    "framereceived", lambda payload: t.received.append((time.monotonic(), payload))))
-                page.goto(f"http://127.0.0.1:{port}")
-                t.opened_before_first_frame = t.first_plot_points(timeout=60) <= 1
-                yield t
-            finally:
-                ctx.close()
-    finally:
-        code = server.stop()
-    assert code == 0, "\n".join(server.lines[-20:])
+def tab(tmp_path_factory):
+    # the tuned scene in a fresh cache: its run waits for the tuning (seconds), so the tab is open
+    # before the first frame (the defect: a plot first sent with at most one point stayed empty)
+    with served("chromium-profile-serve", "--elements", str(ELEMENTS), "--preset", "tuned",
+                viewport={"width": 1400, "height": 900},
+                env={"WILBERVIZ_CACHE_DIR": str(tmp_path_factory.mktemp("cache"))}) as (server, port, ctx):
+        page = ctx.new_page()
+        t = Tab(server, page, port)
+        page.on("websocket", lambda ws: ws.on(
+            "framereceived", lambda payload: t.received.append((time.monotonic(), payload))))
+        page.goto(f"http://127.0.0.1:{port}")
+        t.opened_before_first_frame = t.first_plot_points(timeout=60) <= 1
+        yield t
 
 
 PLOTS = """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map(({chart}) => ({

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_browser import ARTIFACTS, READOUT, Server, chromium_context, free_port
+from test_browser import READOUT, served
 from test_serve_browser import Tab, decode
 
 from wilberviz.controls import format_number
@@ -114,32 +114,18 @@ def choose_scene(page, label: str) -> float:
 
 @pytest.fixture(scope="module")
 def tab(tmp_path_factory):
-    sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
-    cache_dir = tmp_path_factory.mktemp("cache")
-    port = free_port()
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("WILBERVIZ_CACHE_DIR", str(cache_dir))      # the run cache on, in a fresh directory
-        server = Server(port, "--elements", str(ELEMENTS))
-    try:
-        server.wait_for(rf"serving at http://127\.0\.0\.1:{port}", 120)
-        ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        with sync_playwright() as p:
-            ctx = chromium_context(p, ARTIFACTS / "chromium-profile-timeline", viewport={"width": 1100, "height": 760})
-            try:
-                page = ctx.new_page()
-                page.set_default_timeout(90_000)     # SwiftShader on a loaded host holds the page for seconds
-                t = Tab(server, page, port)
-                t.cache_dir = Path(cache_dir)
-                page.on("websocket", lambda ws: ws.on(
-                    "framereceived", lambda payload: t.received.append((time.monotonic(), payload))))
-                page.goto(f"http://127.0.0.1:{port}")
-                page.get_by_text("displacement =").first.wait_for(timeout=120_000)
-                yield t
-            finally:
-                ctx.close()
-    finally:
-        code = server.stop()
-    assert code == 0, "\n".join(server.lines[-20:])
+    cache_dir = tmp_path_factory.mktemp("cache")          # the run cache on, in a fresh directory
+    with served("chromium-profile-timeline", "--elements", str(ELEMENTS), viewport={"width": 1100, "height": 760},
+                env={"WILBERVIZ_CACHE_DIR": str(cache_dir)}) as (server, port, ctx):
+        page = ctx.new_page()
+        page.set_default_timeout(90_000)     # SwiftShader on a loaded host holds the page for seconds
+        t = Tab(server, page, port)
+        t.cache_dir = Path(cache_dir)
+        page.on("websocket", lambda ws: ws.on(
+            "framereceived", lambda payload: t.received.append((time.monotonic(), payload))))
+        page.goto(f"http://127.0.0.1:{port}")
+        page.get_by_text("displacement =").first.wait_for(timeout=120_000)
+        yield t
 
 
 def at_playhead(page, title: str, t: float, tol: float = 0.006) -> bool:

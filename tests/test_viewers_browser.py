@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from test_browser import ARTIFACTS, Server, chromium_context, free_port
+from test_browser import served
 from test_serve_browser import decode
 
 from wilberviz.player import FRAME_HZ
@@ -116,29 +116,16 @@ class Tab:
 
 @pytest.fixture(scope="module")
 def tabs():
-    sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
-    port = free_port()
-    server = Server(port, "--elements", str(ELEMENTS))
-    try:
-        server.wait_for(rf"serving at http://127\.0\.0\.1:{port}", 120)
+    with served("chromium-profile-viewers", "--elements", str(ELEMENTS), viewport=SMALL) as (server, port, ctx):
         viewers = server.wait_for(r"viewers .* at http://[\d.]+:(\d+)", 5)
-        ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        with sync_playwright() as p:
-            ctx = chromium_context(p, ARTIFACTS / "chromium-profile-viewers", viewport=SMALL)
-            try:
-                lecturer, viewer = Tab(ctx.new_page()), Tab(ctx.new_page())
-                viewer.page.set_viewport_size(PHONE)
-                viewer.page.add_init_script(VIEWER_RENDER_HOOK)
-                lecturer.page.goto(f"http://127.0.0.1:{port}")
-                viewer.page.goto(f"http://127.0.0.1:{viewers.group(1)}")
-                for t in (lecturer, viewer):
-                    t.page.get_by_text("displacement =").first.wait_for(timeout=90_000)
-                yield server, lecturer, viewer
-            finally:
-                ctx.close()
-    finally:
-        code = server.stop()
-    assert code == 0, "\n".join(server.lines[-20:])
+        lecturer, viewer = Tab(ctx.new_page()), Tab(ctx.new_page())
+        viewer.page.set_viewport_size(PHONE)
+        viewer.page.add_init_script(VIEWER_RENDER_HOOK)
+        lecturer.page.goto(f"http://127.0.0.1:{port}")
+        viewer.page.goto(f"http://127.0.0.1:{viewers.group(1)}")
+        for t in (lecturer, viewer):
+            t.page.get_by_text("displacement =").first.wait_for(timeout=90_000)
+        yield server, lecturer, viewer
 
 
 def spring_updates(payload: bytes) -> list[dict]:

@@ -448,6 +448,8 @@ def serve(
     record_dir: Path = typer.Option(Path("."), "--record-dir", help="Where the Record toggle writes its .rrd files."),
     preset: str | None = typer.Option(None, "--preset", help="Start with a lecture scene: paper-nuts, tuned, detuned, "
                                       "lower-mode, upper-mode, paper-release, or a preset file (.toml)."),
+    paused: bool = typer.Option(False, "--paused", help="Start with playback paused at t = 0 (press Play); the "
+                                "solver computes ahead meanwhile."),
 ) -> None:
     """Serve the interactive 3D pendulum in the browser until Ctrl-C (finished runs are kept in the run
     cache: see wilberviz precompute)."""
@@ -475,7 +477,8 @@ def serve(
         sys.stdout.flush()
 
     try:
-        server = App(params, host=host, port=port, dt=dt, record_dir=record_dir, log=log, cache=cache, preset=scene)
+        server = App(params, host=host, port=port, dt=dt, record_dir=record_dir, log=log, cache=cache, preset=scene,
+                     paused=paused)
     except PortBusy as exc:
         fail(str(exc))
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host

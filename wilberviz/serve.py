@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import inspect
 import math
 import socket
 import threading
@@ -158,9 +157,10 @@ class App:
 
     def __init__(self, params: Parameters, host: str = "127.0.0.1", port: int = 8080, dt: float | None = None,
                  record_dir: Path = Path("."), log=print, statics: Statics | None = None, cache=None,
-                 preset=None, viewers: int | None = -1):
+                 preset=None, viewers: int | None = -1, paused: bool = False):
         """``cache``: a :class:`~wilberviz.runcache.RunCache` (None: every run is computed); ``preset``: a
-        :class:`~wilberviz.presets.Preset` to start with (once the tuning is known, if it needs it)."""
+        :class:`~wilberviz.presets.Preset` to start with (once the tuning is known, if it needs it);
+        ``paused``: playback starts paused at t = 0 (the solver computes ahead meanwhile)."""
         check_port(host, port)
         limit_malloc_arenas()                  # before the threads: the server's memory stays flat over restarts
         live = LiveSettings(eccentricity=params.bob.eccentricity, **({"dt": dt} if dt else {}))
@@ -176,6 +176,9 @@ class App:
                         if self.viewer_server is not None else None)
         self.scene = Scene(self.server, params, viewers=viewer_scene)
         self.controls = Controls(self.server, params, live, self.session, self.scene, self)
+        if paused:
+            self.session.playing = False
+            self.controls.gui_play.label = "Play"
         self.readouts = Readouts(self.controls, self.session)
         self.projector = Projector(self.controls)
         self.server.on_client_disconnect(lambda client: self.projector.forget(client.client_id))
@@ -420,9 +423,8 @@ class App:
         shown = self.player.frame if self.player.frame_generation == w.generation else None
         after = -math.inf if from_start or shown is None else shown.t - 1e-9
         # a model of its own: the worker steps w.model meanwhile, and the logger may solve statics on its model
-        extra = {"stiffness": self.session.statics.cached_tuning(w.params)} if "stiffness" in inspect.signature(
-            RrdLogger).parameters and self.session.statics.cached_tuning(w.params) is not None else {}
-        logger = RrdLogger(path, Pendulum(w.params), w.live.run_settings(), w.z_eq, w.alpha_eq, **extra)
+        logger = RrdLogger(path, Pendulum(w.params), w.live.run_settings(), w.z_eq, w.alpha_eq,
+                           stiffness=self.session.statics.cached_tuning(w.params))
         self.player.record(logger, w, after)
         self.controls.gui_record_info.content = (f"Recording to `{path.resolve()}`"
                                                  + (" from the start of the run" if from_start else ""))
