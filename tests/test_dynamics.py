@@ -37,14 +37,14 @@ def gravity_work(traj):
 
 @pytest.mark.slow
 def test_no_dissipation_at_rho_inf_one_conserves_energy(model):
-    # 2 s of the lecture start (pulled down 30 mm from the equilibrium). The undamped scheme does not
-    # survive the paper's release: there the spring's highest modes, which rho_inf < 1 damps, grow
-    # until Newton fails at t ~ 1.6 s.
-    traj = simulate(model, RunSettings(t_end=2.0, dt=1e-3, rho_inf=1.0, start="equilibrium", displacement=0.03))
+    # One bounce (1.2 s) of the lecture start (pulled down 30 mm from the equilibrium) at the app's
+    # step. The undamped scheme does not survive the paper's release: there the spring's highest
+    # modes, which rho_inf < 1 damps, grow until Newton fails at t ~ 1.6 s.
+    traj = simulate(model, RunSettings(t_end=1.2, dt=2.5e-3, rho_inf=1.0, start="equilibrium", displacement=0.03))
     E = traj.column("E_total")
     Eg = traj.column("E_grav")
     work = Eg.max() - Eg.min()          # gravity's work over the swing, ~0.28 J
-    # the bound: 0.5 % of the work gravity does (measured: 2e-7 of it)
+    # the bound: 0.5 % of the work gravity does (measured: 7e-7 of it; 2e-7 at dt 1e-3 over 2 s)
     assert np.abs(E - E[0]).max() < 5e-3 * work
     assert traj.constraint_residual.max() < 1e-10
 
