@@ -466,7 +466,8 @@ def test_scenes_phase_portrait_and_cursor_in_the_app(tmp_path, statics):
         # the settings saved as a preset file start the same scene
         path = app.save_preset()
         p = read_preset(path, PARAMS.bob.eccentricity_range)
-        assert (p.eccentricity, p.start, p.displacement) == (app.session.params.bob.eccentricity, "equilibrium", 0.025)
+        assert (p.start, p.displacement) == ("equilibrium", 0.025)
+        assert p.eccentricity == pytest.approx(app.session.params.bob.eccentricity, rel=1e-15)   # (written in mm)
         assert p.twist == pytest.approx(app.session.live.twist, rel=1e-14)
         assert app.load_preset("bad.toml", b"[preset]\neccentricity_mm = 99") is None
         assert any("Preset not loaded: preset file 'bad.toml': eccentricity_mm = 99 is out of range" in m for m in said)
