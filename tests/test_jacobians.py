@@ -156,3 +156,24 @@ def test_one_pass_residual_is_the_composed_one(small_model):
         R_ref = sys_.Mu(0.0, q, a) - sys_.h(0.0, q, u, load) - sys_.W_la(0.0, q, la)
         assert np.abs(R - R_ref).max() <= 1e-12 * np.abs(R_ref).max()
         assert np.abs(g - sys_.g(0.0, q)).max() <= 1e-12
+
+
+@pytest.mark.parametrize("degree,rule,stabilization", [(3, "reduced", 0.0), (3, "reduced", 0.1), (2, "full", 0.0)])
+def test_residual_by_points_is_the_element_loop(degree, rule, stabilization):
+    # the residual point by point across the elements (the integrator's) against the element loop
+    # (h's): the same sums in another order, so equal to rounding of the largest force (measured 2e-15)
+    from wilberviz.solver.parts import _beam_kernels as kern
+
+    mesh = Mesh(16, degree)
+    Q0, _ = fit_reference(mesh, helix(0.016, 2.0, 0.002))
+    beam = DirectorBeam(mesh, CrossSection.circular(1e-3, 206e9, 81.5e9, 7850.0), Q0, axial_shear_rule=rule,
+                        stabilization=stabilization)
+    q = beam.q0 + 1e-3 * RNG.standard_normal(beam.nq)
+    la = RNG.standard_normal(beam.nla)
+    f0, g0, E0 = kern.residual_forces(q, la, beam.eldof, *beam._energy_rule, beam._n_ortho, beam.nq, beam.nla)
+    f1, g1, E1 = kern.residual_points(q, la, *beam._point_rule, beam._n_ortho, True)
+    assert np.abs(f1 - f0).max() <= 1e-13 * np.abs(f0).max()
+    assert np.abs(g1 - g0).max() <= 1e-13 * max(np.abs(g0).max(), 1e-3)
+    assert E1 == pytest.approx(E0, rel=1e-13)
+    energy_only = kern.residual_points(q, np.zeros(0), *beam._point_rule, beam._n_ortho, False)[2]
+    assert energy_only == pytest.approx(E0, rel=1e-13)
