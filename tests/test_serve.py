@@ -161,10 +161,12 @@ def test_app_serves_restarts_and_frees_its_port_on_stop(statics):
         app.log = said.append
         app.gui_e.value = 55.0        # a typed value beyond the slider's range: its callback clamps it
         deadline = time.monotonic() + 10
-        while app.gui_e.value != app.e_range[1] and time.monotonic() < deadline:
+        while app.gui_e.value != app.gui_e.max and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert app.gui_e.value == app.e_range[1]
-        assert any("nut eccentricity = 55 mm must lie in [3, 30] mm: set to 30 mm" in m for m in said), said
+        assert app.gui_e.value == app.gui_e.max == 30.0 and app.e_field.value == app.e_range[1] == 30.0375
+        # the box takes the screw's range, as the CLI does (the slider stops at 30 mm, its 0.05 mm grid)
+        assert any("nut eccentricity = 55 mm must lie in [2.9625, 30.0375] mm: set to 30.0375 mm" in m
+                   for m in said), said
     finally:
         app.stop()
     s = socket.socket()

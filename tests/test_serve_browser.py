@@ -110,19 +110,18 @@ class Tab:
     def __init__(self, server, page, port):
         self.server, self.page, self.port = server, page, port
         self.received: list[tuple[float, bytes]] = []
-        self.opened_before_first_frame: bool | None = None
 
-    def first_plot_points(self, timeout: float) -> int:
-        """How many points the first plot had when the tab received it (waits for it)."""
+    def first_points(self, title: str, timeout: float) -> int:
+        """How many points the plot ``title`` had when the tab first received it (waits for it)."""
         deadline, seen = time.monotonic() + timeout, 0
         while time.monotonic() < deadline:
             for _, payload in self.received[seen:]:
                 seen += 1
                 for m in decode(payload) if isinstance(payload, bytes) else ():
-                    if m["type"] == "GuiUplotMessage":
+                    if m["type"] == "GuiUplotMessage" and m["props"].get("title") == title:
                         return len(m["props"]["data"][0])
             self.page.wait_for_timeout(100)       # (playwright delivers its events while it waits)
-        raise AssertionError("the tab received no plot")
+        raise AssertionError(f"the tab received no plot {title!r}")
 
     @staticmethod
     def _has_spring(payload) -> bool:
@@ -156,18 +155,14 @@ class Tab:
 
 
 @pytest.fixture(scope="module")
-def tab(tmp_path_factory):
-    # the tuned scene in a fresh cache: its run waits for the tuning (seconds), so the tab is open
-    # before the first frame (the defect: a plot first sent with at most one point stayed empty)
-    with served("chromium-profile-serve", "--elements", str(ELEMENTS), "--preset", "tuned",
-                viewport={"width": 1400, "height": 900},
-                env={"WILBERVIZ_CACHE_DIR": str(tmp_path_factory.mktemp("cache"))}) as (server, port, ctx):
+def tab():
+    with served("chromium-profile-serve", "--elements", str(ELEMENTS),
+                viewport={"width": 1400, "height": 900}) as (server, port, ctx):
         page = ctx.new_page()
         t = Tab(server, page, port)
         page.on("websocket", lambda ws: ws.on(
             "framereceived", lambda payload: t.received.append((time.monotonic(), payload))))
         page.goto(f"http://127.0.0.1:{port}")
-        t.opened_before_first_frame = t.first_plot_points(timeout=60) <= 1
         yield t
 
 
@@ -179,24 +174,45 @@ PLOTS = """() => Object.values(window.__viserTestpoints?.uplots ?? {}).map(({cha
   shown: chart.root.offsetParent !== null && chart.width > 0}))"""
 
 
-def test_a_tab_opened_before_the_first_frame_draws_its_plot_lines(tab):
-    assert tab.opened_before_first_frame, "the tab was not opened before the first frame: nothing checked"
-    page = tab.page
-    page.get_by_text("displacement =").first.wait_for(timeout=90_000)
-    deadline = time.monotonic() + 60          # the lumped and crossing plots wait for the tuning
-    while time.monotonic() < deadline:
-        plots = page.evaluate(PLOTS)
-        if len(plots) == 4 and all(p["n"] >= 10 for p in plots):
-            break
-        tab.page.wait_for_timeout(500)
-    assert len(plots) == 4 and all(p["n"] >= 10 for p in plots), plots
-    tab.page.wait_for_timeout(1000)  # a few more data pushes: the x range follows them
-    for p in page.evaluate(PLOTS):
+MODES_PLOT = "energy [mJ] in the lumped model's normal modes"
+
+
+def assert_plots_draw_their_data(plots) -> None:
+    for p in plots:
         assert np.isfinite(p["min"]) and np.isfinite(p["max"]) and p["max"] > p["min"], \
             f"plot {p['title']!r}: x range [{p['min']}, {p['max']}] for data over [{p['x0']}, {p['x1']}]"
         assert p["min"] <= p["x1"] and p["max"] >= p["x0"], f"plot {p['title']!r} shows none of its data: {p}"
         assert p["ticks"] >= 2 or not p["shown"], f"plot {p['title']!r} draws no x ticks: {p}"
-    assert sum(p["shown"] for p in page.evaluate(PLOTS)) >= 2, "the live plots are not on the page"
+
+
+def wait_for_plots(page, ok, timeout: float = 60.0) -> list[dict]:
+    deadline = time.monotonic() + timeout
+    while not ok(plots := page.evaluate(PLOTS)) and time.monotonic() < deadline:
+        page.wait_for_timeout(500)
+    assert ok(plots), plots
+    page.wait_for_timeout(1000)  # a few more data pushes: the x range follows them
+    return page.evaluate(PLOTS)
+
+
+def test_a_plot_sent_before_its_data_draws_its_lines_once_they_come(tab):
+    # The defect (issue 17, item 3): a tab opened before the first frame kept its plots empty, with no
+    # x ticks - viser's plot takes its x range from its first data, and from none it became NaN. The
+    # first frame now comes within a second of the URL, so a tab can no longer be sure to come before
+    # it; the normal modes' energy plot is made when the phase portrait is shown: sent to the tab with
+    # no data (one point) every time, then filled from the run, the same path as a live plot's.
+    page = tab.page
+    page.get_by_text("displacement =").first.wait_for(timeout=90_000)
+    # the four live plots (the lumped and crossing plots wait for the tuning)
+    plots = wait_for_plots(page, lambda ps: len(ps) == 4 and all(p["n"] >= 10 for p in ps))
+    assert_plots_draw_their_data(plots)
+    assert sum(p["shown"] for p in plots) >= 2, "the live plots are not on the page"
+    page.get_by_text("Phase portrait and modes", exact=True).first.click()          # (the folder opens)
+    page.get_by_text("Show the phase portrait and the modes' energies").first.click()
+    assert tab.first_points(MODES_PLOT, timeout=30) <= 1, "the modes' plot came with its data: nothing checked"
+    plots = wait_for_plots(page, lambda ps: any(p["title"] == MODES_PLOT and p["n"] >= 10 for p in ps))
+    modes = [p for p in plots if p["title"] == MODES_PLOT]
+    assert modes[0]["shown"], modes
+    assert_plots_draw_their_data(modes)
 
 
 def test_the_springs_end_stays_at_the_bobs_attachment_point(tab):

@@ -134,16 +134,29 @@ class NumberField:
         self._disabled = False
         self._slider_digits = max(1, -math.floor(math.log10(step)))     # step 1 -> 0.1, 0.05 -> 0.01
         self._text_echo = format_number(self.value, digits)
+        self._step = step
         self.text = gui.add_text(label, initial_value=self._text_echo,
                                  hint=(hint + " " if hint else "") + f"Type a number in {unit} (e.g. 12.5 or 1e-3): "
                                  f"[{rng[0]:g}, {rng[1]:g}] {unit}")
-        self.slider = gui.add_slider("", min=rng[0], max=rng[1], step=step, initial_value=self._slider_value(initial))
+        lo, hi = self.grid_range()
+        self.slider = gui.add_slider("", min=lo, max=hi, step=step, initial_value=self._slider_value(initial))
         self._slider_echo = self.slider.value
         self.slider.on_update(self._slid)
         self.text.on_update(self._typed)
 
+    def grid_range(self) -> tuple[float, float]:
+        """The range on the slider's grid of ``step``, within the typed range (its ends rounded inwards:
+        the screw's 2.9625..30.0375 mm is 3..30 mm on a 0.05 mm slider; the box takes the exact ends).
+
+        >>> f = NumberField.__new__(NumberField); f.range, f._step = (2.9625, 30.0375), 0.05; f.grid_range()
+        (3.0, 30.0)
+        """
+        (lo, hi), step = self.range, self._step
+        a, b = math.ceil(lo / step - 1e-9) * step, math.floor(hi / step + 1e-9) * step
+        return (round(a, 12), round(b, 12)) if a <= b else (lo, hi)
+
     def _slider_value(self, v: float) -> float:
-        lo, hi = self.range
+        lo, hi = self.grid_range()
         return min(max(round(v, self._slider_digits), lo), hi)
 
     # -- showing a value -------------------------------------------------------------------------
@@ -172,7 +185,8 @@ class NumberField:
             if (lo, hi) == self.range:
                 return
             self.range = (lo, hi)
-            self.slider.min, self.slider.max = lo, max(hi, lo + 1e-9)
+            a, b = self.grid_range()
+            self.slider.min, self.slider.max = a, max(b, a + 1e-9)
 
     @property
     def disabled(self) -> bool:
@@ -291,7 +305,7 @@ class Controls:
         self._phase_lock = threading.Lock()
         gui = server.gui
         lo, hi = params.bob.eccentricity_range
-        self.e_range = (math.ceil(lo * 1e4) / 10, math.floor(hi * 1e4) / 10)      # [mm], 0.1 mm grid
+        self.e_range = (lo * 1e3, hi * 1e3)           # [mm], the screw's (the CLI's); the slider on its grid
         self.disp_range = (DISPLACEMENT_RANGE[0] * 1e3, DISPLACEMENT_RANGE[1] * 1e3)        # [mm]
         self.twist_range = (math.degrees(TWIST_RANGE[0]), math.degrees(TWIST_RANGE[1]))    # [deg]
 

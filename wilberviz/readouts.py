@@ -233,7 +233,7 @@ class Readouts:
         if L is None:
             return
         if self._crossing is None:
-            lo, hi = c.e_range
+            lo, hi = c.e_field.grid_range()                 # the slider's (the screw's on its grid)
             es = np.arange(lo, hi + 1e-9, CROSSING_STEP)     # [mm]
             self._crossing = (es, avoided_crossing(L, p.bob, es * 1e-3))
         es, x = self._crossing
