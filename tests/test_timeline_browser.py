@@ -224,14 +224,18 @@ def test_each_scene_starts_its_run(tab):
             assert tab.wait_value("Initial twist [deg]", format_number(tw_deg)) == format_number(tw_deg), p.label
         page.get_by_text(p.note).first.wait_for(timeout=10_000)
         assert scene_shown(page) == p.label
-        # the new run's first frame, as the server computes it: the bob at rest where the scene starts
+        # the new run's first frame, as the server computes it: the bob at rest where the scene starts.
+        # (Paused, the run before shows its own first frame until the new one comes - at the same e for
+        # the modes after the tuned nuts - so the wait is for the scene's start, not for any t = 0.)
         e_line = f"e = {e_mm:.2f} mm"
-        first = wait_for(page, lambda line=e_line: (r := readout(page))[0] == 0.0 and line in panel(page) and r,
-                         60, f"{p.label}: the new run's first frame did not come")
-        if start == "equilibrium":
-            assert abs(first[1] + d_mm) < 0.11 and abs(first[2] - tw_deg) < 0.11, f"{p.label} starts at {first}"
-        else:
-            assert first[1] > 50, f"the paper's release starts {first[1]} mm above the equilibrium"
+
+        def at_start(r, d_mm=d_mm, tw_deg=tw_deg, start=start) -> bool:
+            if start == "equilibrium":
+                return abs(r[1] + d_mm) < 0.11 and abs(r[2] - tw_deg) < 0.11
+            return r[1] > 50             # the paper's release: the unloaded spring, far above the equilibrium
+
+        wait_for(page, lambda line=e_line: (r := readout(page))[0] == 0.0 and line in panel(page) and at_start(r),
+                 60, f"{p.label}: no first frame at the scene's start within 60 s")
 
 
 def scene_shown(page) -> str:
