@@ -306,8 +306,10 @@ def test_app_draws_a_measurement_over_the_live_plots_from_its_release():
         assert gen == app.session.generation and live.start == "equilibrium"
         assert abs(live.displacement - 0.02) < 5e-4 and abs(live.twist) < 0.02
         assert app.gui_disp.value == round(live.displacement * 1e3, 1)
-        deadline = time.monotonic() + 30
-        while len(app.plot_motion.series) == motion and time.monotonic() < deadline:
+        deadline = time.monotonic() + 30          # (the readouts' thread updates one plot, then the other)
+        while not (len(app.plot_motion.series) == len(app.plot_motion.data) == motion + 2
+                   and len(app.plot_energy.series) == len(app.plot_energy.data) == energy + 2) \
+                and time.monotonic() < deadline:
             time.sleep(0.1)
         assert len(app.plot_motion.series) == len(app.plot_motion.data) == motion + 2
         assert len(app.plot_energy.series) == len(app.plot_energy.data) == energy + 2

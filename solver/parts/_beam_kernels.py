@@ -377,7 +377,8 @@ def nearest_rotations(d, o):
 
 @nb.njit(cache=True, nogil=True)
 def residual_forces(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, nq, nla):
-    """One pass for the Newton residual: ``(f_int + W la, g, E)``.
+    """One pass for the Newton residual element by element: ``(f_int + W la, g, E)`` (h's kernel and
+    the tests' reference for :func:`residual_points`, which the integrator calls).
 
     f_int and E as :func:`internal_forces` (eq. (2)); at the first ``n_ortho`` points of the table
     (the full Gauss rule, which also integrates eq. (4)) the constraint forces W la = g_q^T la and
@@ -658,10 +659,10 @@ def point_major(rule: tuple) -> tuple:
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _at_points(NT, dNT, QT, g, c0, c1, X, dX):
-    """X[c] = sum_a N_a Q[c, e + a], dX[c] likewise with dN_a, for the rows c0..c1-1 (all elements e)."""
+def _at_points(NT, dNT, QT, g, X, dX):
+    """X[c] = sum_a N_a Q[c, e + a] and dX[c] likewise with dN_a at point g, for every row c and element e."""
     nn, ne = NT.shape[1], NT.shape[2]
-    for c in range(c0, c1):
+    for c in range(QT.shape[0]):
         for e in range(ne):
             s = 0.0
             t = 0.0
@@ -705,7 +706,7 @@ def residual_points(q, la, NT, dNT, wT, JT, G0T, K0T, kGT, kKT, n_ortho, forces)
     dP = np.empty((12, ne))          # w d(JW)/d(r', d_i'): the weights of dN_a
     Ee = np.zeros(ne)
     for g in range(ng):
-        _at_points(NT, dNT, QT, g, 0, 12, X, dX)
+        _at_points(NT, dNT, QT, g, X, dX)
         ortho = with_la and g < n_ortho
         for e in range(ne):
             w, iJ = wT[g, e], 1.0 / JT[g, e]
