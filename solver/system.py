@@ -91,6 +91,7 @@ class System:
                     lengths[idx] = p.length_coordinates
         self.length_coordinates = lengths
         self._asm = defaultdict(lambda: None)
+        self._corotation_key = None               # the parts' corotation triples, as last seen
         # per part: the global coordinates it reads and its multipliers, as index arrays (for scatters)
         # and as slices where contiguous (views, no gathers)
         self._index = [(p, self._q_index[id(p)], self._la_index[id(p)], _as_slice(self._q_index[id(p)]),
@@ -230,22 +231,24 @@ class System:
 
     def corotation(self, q_ref, q) -> Corotation:
         """The orthogonal map P with J(q) ~ P J(q_ref) P^T on [q; la] vectors (see Part.corotation)."""
-        idx, rots = [], []
-        n = self.nq
+        keys, rots, parts = [], [], []
         for p, qi, li, qs, _, _ in self._index:
             out = p.corotation(q_ref[qs], q[qs])
             if out is None:
                 continue
             qt, Rq, lt, Rl = out
-            if len(qt):
-                idx.append(qi[qt])
-                rots.append(Rq)
-            if len(lt):
-                idx.append(n + li[lt])
-                rots.append(Rl)
-        if not idx:
+            keys += [qt, lt]
+            parts.append((qi, li, qt, lt))
+            rots += [Rq, Rl]
+        if not parts:
             return Corotation(np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3)))
-        return Corotation(np.concatenate(idx), np.concatenate(rots))
+        old = self._corotation_key               # (the parts' triples: the same arrays from call to call)
+        if old is None or len(old) != len(keys) or any(a is not b for a, b in zip(old, keys)):
+            n = self.nq
+            self._corotation_triples = np.ascontiguousarray(
+                np.concatenate([x for qi, li, qt, lt in parts for x in (qi[qt], n + li[lt])]), dtype=np.int64)
+            self._corotation_key = keys
+        return Corotation(self._corotation_triples, np.concatenate(rots))
 
     def energies(self, t, q, u) -> dict[str, float]:
         out: dict[str, float] = {}

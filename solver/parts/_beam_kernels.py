@@ -340,15 +340,14 @@ def nearest_rotations(d, o):
     n = d.shape[0]
     R = np.empty((n, 3, 3))
     ok = np.ones(n, dtype=np.bool_)
+    X = np.empty((3, 3))
+    c = np.empty((3, 3))                    # cofactors: X^-T = c / det X
     for a in range(n):
-        X = np.zeros((3, 3))
-        for i in range(3):
-            for k in range(3):
-                for j in range(3):
-                    X[k, j] += d[a, i, k] * o[a, i, j]
+        for k in range(3):
+            for j in range(3):
+                X[k, j] = d[a, 0, k] * o[a, 0, j] + d[a, 1, k] * o[a, 1, j] + d[a, 2, k] * o[a, 2, j]
         done = False
         for _ in range(40):
-            c = np.empty((3, 3))            # cofactors: X^-T = c / det X
             c[0, 0] = X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1]
             c[0, 1] = X[1, 2] * X[2, 0] - X[1, 0] * X[2, 2]
             c[0, 2] = X[1, 0] * X[2, 1] - X[1, 1] * X[2, 0]
@@ -373,6 +372,32 @@ def nearest_rotations(d, o):
         ok[a] = done
         R[a] = X
     return R, ok
+
+
+@nb.njit(cache=True, nogil=True)
+def inertia_residual(indptr, indices, M, a, f, f_grav, load):
+    """M a - f - load f_grav with M in CSR (indptr, indices, M): the beam's Newton residual around
+    its forces f (eq. (3): the mass matrix is constant)."""
+    n = indptr.shape[0] - 1
+    R = np.empty(n)
+    for i in range(n):
+        v = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            v += M[k] * a[indices[k]]
+        R[i] = v - f[i] - load * f_grav[i]
+    return R
+
+
+@nb.njit(cache=True, nogil=True)
+def kinetic_energy(indptr, indices, M, u):
+    """u^T M u / 2 with M in CSR (indptr, indices, M)."""
+    E = 0.0
+    for i in range(indptr.shape[0] - 1):
+        v = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            v += M[k] * u[indices[k]]
+        E += u[i] * v
+    return 0.5 * E
 
 
 @nb.njit(cache=True, nogil=True)

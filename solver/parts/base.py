@@ -28,6 +28,10 @@ from __future__ import annotations
 import numpy as np
 
 _EMPTY = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+# what Part.corotation returns for "nothing turns here" and "the first three turn" (constant arrays: the
+# system keeps the index map it builds from them while the parts return the same ones)
+NO_TRIPLES, NO_ROTATIONS = np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3))
+FIRST_TRIPLE = np.array([[0, 1, 2]])
 
 
 class Part:

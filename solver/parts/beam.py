@@ -43,7 +43,7 @@ import scipy.sparse as sp
 from ..discretization.assembly import element_pattern
 from ..discretization.bspline import Mesh, Quadrature
 from . import _beam_kernels as kern
-from .base import Part
+from .base import NO_ROTATIONS, NO_TRIPLES, Part
 
 _NO_LA = np.zeros(0)       # residual_points without constraint terms
 
@@ -221,11 +221,9 @@ class DirectorBeam(Part):
         (:func:`wilberviz.solver.parts._beam_kernels.residual_points`; the Part default calls five functions)."""
         f, g, _ = kern.residual_points(np.ascontiguousarray(q), np.ascontiguousarray(la), *self._point_rule,
                                        self._n_ortho, True)
-        R = self._M_csr @ a
-        R -= f
-        if load != 0.0:
-            R -= load * self._f_grav
-        return R, g
+        M = self._M_csr
+        return kern.inertia_residual(M.indptr, M.indices, M.data, np.ascontiguousarray(a, dtype=np.float64), f,
+                                     self._f_grav, float(load)), g
 
     def W_la_q(self, t, q, la):
         Ke = kern.ortho_forces_jacobian(np.ascontiguousarray(la), self.eldof, self._N, self._w)
@@ -264,7 +262,8 @@ class DirectorBeam(Part):
         return kern.residual_points(np.ascontiguousarray(q), _NO_LA, *self._point_rule, self._n_ortho, False)[2]
 
     def energies(self, t, q, u):
-        E_kin = 0.5 * u @ (self._M_csr @ u)
+        M = self._M_csr
+        E_kin = kern.kinetic_energy(M.indptr, M.indices, M.data, np.ascontiguousarray(u, dtype=np.float64))
         return {"E_kin_spring": E_kin, "E_strain": self.strain_energy(q), "E_grav": -self._f_grav @ q}
 
     def node_rotations(self, q_ref, q) -> np.ndarray:
@@ -283,7 +282,7 @@ class DirectorBeam(Part):
 
     def corotation(self, q_ref, q):
         R = self.node_rotations(q_ref, q)
-        return self._triples, np.repeat(R, 4, axis=0), np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3))
+        return self._triples, np.repeat(R, 4, axis=0), NO_TRIPLES, NO_ROTATIONS
 
     # -- node frames for joints ----------------------------------------------------------------
     def node_dofs(self, node: int) -> np.ndarray:

@@ -15,8 +15,29 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .base import Part
-from .rigid_body import RigidBodyCardan, body_point, body_point_second, cardan_matrix
+from .base import FIRST_TRIPLE, NO_ROTATIONS, NO_TRIPLES, Part
+from .rigid_body import RigidBodyCardan, body_point, body_point_second, relative_rotation
+
+BEAM_NODE, BODY_POINT, FIXED = 0, 1, 2      # the frame kinds of :func:`_frame`
+
+
+@nb.njit(cache=True, nogil=True)
+def _frame(kind, q, p, r_fixed, A_fixed):
+    """(r, r_q, A, A_q) of a frame of ``kind`` at its coordinates q: a beam's control point (A = [d1 d2
+    d3], linear in q), a body point at offset p (:func:`body_point`) or a fixed frame (r_fixed, A_fixed)."""
+    if kind == BEAM_NODE:
+        r_q = np.zeros((3, 12))
+        A = np.empty((3, 3))
+        A_q = np.zeros((3, 3, 12))
+        for i in range(3):
+            r_q[i, i] = 1.0
+            for x in range(3):
+                A[x, i] = q[3 + 3 * i + x]
+                A_q[x, i, 3 + 3 * i + x] = 1.0
+        return q[0:3].copy(), r_q, A, A_q
+    if kind == BODY_POINT:
+        return body_point(q, p)
+    return r_fixed.copy(), np.zeros((3, 0)), A_fixed.copy(), np.zeros((3, 3, 0))
 
 
 class BeamNodeFrame:
@@ -25,6 +46,7 @@ class BeamNodeFrame:
     def __init__(self, beam, node: int):
         self.part, self.local = beam, beam.node_dofs(node)
         self.n = 12
+        self.spec = (BEAM_NODE, np.zeros(3), np.zeros(3), np.eye(3))     # the arguments of _frame
         self.r_q = np.zeros((3, 12))
         self.r_q[:, 0:3] = np.eye(3)
         self.A_q = np.zeros((3, 3, 12))
@@ -48,6 +70,7 @@ class BodyFrame:
         self.part, self.local = body, np.arange(6)
         self.p = np.asarray(p, dtype=float)
         self.n = 6
+        self.spec = (BODY_POINT, self.p, np.zeros(3), np.eye(3))
 
     def evaluate(self, q, second: bool = False):
         if second:
@@ -56,7 +79,8 @@ class BodyFrame:
         return r, r_q, None, A, A_q, None
 
     def rotation(self, q_ref, q):
-        return cardan_matrix(q[3:6]) @ cardan_matrix(q_ref[3:6]).T
+        return relative_rotation(np.ascontiguousarray(q_ref[3:6], dtype=np.float64),
+                                 np.ascontiguousarray(q[3:6], dtype=np.float64))
 
 
 class FixedFrame:
@@ -68,6 +92,7 @@ class FixedFrame:
 
     def __init__(self, r, A):
         self.r, self.A = np.asarray(r, float), np.asarray(A, float)
+        self.spec = (FIXED, np.zeros(3), np.ascontiguousarray(self.r), np.ascontiguousarray(self.A))
 
     def evaluate(self, q, second: bool = False):
         return self.r, np.zeros((3, 0)), None, self.A, np.zeros((3, 3, 0)), None
@@ -92,6 +117,21 @@ def _connection(r1, r1q, A1, A1q, r2, r2q, A2, A2q, W):
     G[:3, n1:] = -r2q
     G[3:] = _rotation_rows(WA2T, A1q, W, A2q, A1)
     return g, G
+
+
+@nb.njit(cache=True, nogil=True)
+def _connection_at(q, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W):
+    """:func:`_connection` of the frames (:func:`_frame`) at q, frame 1's coordinates first."""
+    r1, r1q, A1, A1q = _frame(k1, q[:n1], p1, rf1, Af1)
+    r2, r2q, A2, A2q = _frame(k2, q[n1:], p2, rf2, Af2)
+    return _connection(r1, r1q, A1, A1q, r2, r2q, A2, A2q, W)
+
+
+@nb.njit(cache=True, nogil=True)
+def _connection_residual(q, la, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W):
+    """(-g_q^T la, g) of the connection at q: its share of the Newton residual in one call."""
+    g, G = _connection_at(q, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W)
+    return -(G.T @ la), g
 
 
 @nb.njit(cache=True, nogil=True)
@@ -195,6 +235,7 @@ class RigidConnection(Part):
         self.W = np.linalg.inv(A2.T @ A1)
         n1, n2 = frame1.n, frame2.n
         self._n1 = n1
+        self._specs = (*frame1.spec, *frame2.spec, self.W)
         rr, cc = np.meshgrid(np.arange(6), np.arange(n1 + n2), indexing="ij")
         self._pat_g = (rr.ravel(), cc.ravel())
         rr, cc = np.meshgrid(np.arange(n1 + n2), np.arange(n1 + n2), indexing="ij")
@@ -211,14 +252,11 @@ class RigidConnection(Part):
     def corotation(self, q_ref, q):
         n1 = self._n1
         R = self.f1.rotation(q_ref[:n1], q[:n1])
-        return np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3)), np.array([[0, 1, 2]]), R[None]
+        return NO_TRIPLES, NO_ROTATIONS, FIRST_TRIPLE, R[None]
 
     def _g_and_jacobian(self, q):
         """(g, dg/dq) at q in one compiled pass."""
-        (r1, r1q, _, A1, A1q, _), (r2, r2q, _, A2, A2q, _) = self._eval(q)
-        c = np.ascontiguousarray
-        return _connection(c(r1, dtype=float), c(r1q, dtype=float), c(A1, dtype=float), c(A1q, dtype=float),
-                           c(r2, dtype=float), c(r2q, dtype=float), c(A2, dtype=float), c(A2q, dtype=float), self.W)
+        return _connection_at(np.ascontiguousarray(q, dtype=np.float64), self._n1, *self._specs)
 
     def g(self, t, q):
         return self._g_and_jacobian(q)[0]
@@ -233,8 +271,8 @@ class RigidConnection(Part):
         return self._g_q_dense(q).T @ la
 
     def residual(self, t, q, u, a, la, load: float = 1.0):
-        g, G = self._g_and_jacobian(q)
-        return -(G.T @ la), g
+        return _connection_residual(np.ascontiguousarray(q, dtype=np.float64),
+                                    np.ascontiguousarray(la, dtype=np.float64), self._n1, *self._specs)
 
     def W_la_q(self, t, q, la):
         (r1, r1q, r1qq, A1, A1q, A1qq), (r2, r2q, r2qq, A2, A2q, A2qq) = self._eval(q, second=True)

@@ -14,7 +14,7 @@ import numba as nb
 import numpy as np
 
 from ..discretization.assembly import dense_pattern
-from .base import Part
+from .base import FIRST_TRIPLE, NO_ROTATIONS, NO_TRIPLES, Part
 
 
 @nb.njit(cache=True)
@@ -98,9 +98,34 @@ def body_point_second(q, p):
     return r, r_q, r_qq, A, A_q, A_qq
 
 
+@nb.njit(cache=True, nogil=True)
+def _cardan_matrix(theta):
+    """A_IK(alpha, beta, gamma) = R_z(alpha) R_x(beta) R_y(gamma) alone (no derivatives)."""
+    ca, sa = np.cos(theta[0]), np.sin(theta[0])
+    cb, sb = np.cos(theta[1]), np.sin(theta[1])
+    cg, sg = np.cos(theta[2]), np.sin(theta[2])
+    A = np.empty((3, 3))
+    A[0, 0] = ca * cg - sa * sb * sg
+    A[0, 1] = -sa * cb
+    A[0, 2] = ca * sg + sa * sb * cg
+    A[1, 0] = sa * cg + ca * sb * sg
+    A[1, 1] = ca * cb
+    A[1, 2] = sa * sg - ca * sb * cg
+    A[2, 0] = -cb * sg
+    A[2, 1] = sb
+    A[2, 2] = cb * cg
+    return A
+
+
+@nb.njit(cache=True, nogil=True)
+def relative_rotation(theta_ref, theta):
+    """A_IK(theta) A_IK(theta_ref)^T: the rotation that turns the body from theta_ref to theta."""
+    return _cardan_matrix(theta) @ _cardan_matrix(theta_ref).T
+
+
 def cardan_matrix(theta: np.ndarray) -> np.ndarray:
     """A_IK(alpha, beta, gamma) = R_z(alpha) R_x(beta) R_y(gamma)."""
-    return _cardan(float(theta[0]), float(theta[1]), float(theta[2]))[0]
+    return _cardan_matrix(np.asarray(theta, dtype=np.float64))
 
 
 def angles_from_matrix(A: np.ndarray, alpha_prev: float | None = None) -> np.ndarray:
@@ -172,6 +197,20 @@ def _residual(q, u, a, mass, Theta, gravity, load):
         R[i] = mass * (a[i] - load * gravity[i])
     R[3:] = H.T @ v
     return R
+
+
+@nb.njit(cache=True, nogil=True)
+def _energies(q, u, mass, Theta, gravity):
+    """(translational, rotational kinetic, gravitational energy): m v.v / 2, omega.Theta omega / 2 with
+    omega = H theta', -m g.r_S."""
+    om = _H_compiled(q[4], q[5])[0] @ u[3:6]
+    Tom = Theta @ om
+    et = er = eg = 0.0
+    for i in range(3):
+        et += u[i] * u[i]
+        er += om[i] * Tom[i]
+        eg -= gravity[i] * q[i]
+    return np.array([0.5 * mass * et, 0.5 * er, mass * eg])
 
 
 @nb.njit(cache=True, nogil=True)
@@ -342,11 +381,11 @@ class RigidBodyCardan(Part):
                          self.Theta, self.gravity, float(load)), None
 
     def corotation(self, q_ref, q):
-        R = cardan_matrix(q[3:6]) @ cardan_matrix(q_ref[3:6]).T
-        return np.array([[0, 1, 2]]), R[None], np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3, 3))
+        R = relative_rotation(np.ascontiguousarray(q_ref[3:6], dtype=np.float64),
+                              np.ascontiguousarray(q[3:6], dtype=np.float64))
+        return FIRST_TRIPLE, R[None], NO_TRIPLES, NO_ROTATIONS
 
     def energies(self, t, q, u):
-        om = self.angular_velocity(q, u)
-        return {"E_kin_trans": 0.5 * self.mass * u[:3] @ u[:3],
-                "E_kin_rot": 0.5 * om @ self.Theta @ om,
-                "E_grav": -self.mass * self.gravity @ q[:3]}
+        E = _energies(np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
+                      self.mass, self.Theta, self.gravity)
+        return {"E_kin_trans": E[0], "E_kin_rot": E[1], "E_grav": E[2]}
