@@ -141,12 +141,14 @@ def test_anderson_update_is_the_least_squares_mix():
     x, f, f_prev, gx_prev, w = (rng.standard_normal(n) for _ in range(5))
     w = np.abs(w) + 0.1
     dF, dG = rng.standard_normal((m, n)), rng.standard_normal((m, n))
-    x_new, gx, step = _anderson(x, f, w, f_prev, gx_prev, dF, dG, 3, 2)    # 3 pairs, the newest in row 2
+    gram = dF @ dF.T                                                               # of the rows kept
+    x_new, gx, step = _anderson(x, f, w, f_prev, gx_prev, dF, dG, gram, 3, 2)    # 3 pairs, the newest in row 2
     assert np.allclose(dF[2], (f - f_prev) * w) and np.allclose(dG[2], x + f - gx_prev)
     gam = np.linalg.lstsq(dF[:3].T, f * w, rcond=None)[0]
     assert np.allclose(x_new, x + f - dG[:3].T @ gam, rtol=1e-10, atol=1e-12)
     assert np.isclose(step, np.abs((x_new - x) * w).max())
-    x_new, _, _ = _anderson(x, f, w, f, x, dF, dG, -1, 0)                    # no history: the plain step
+    assert np.allclose(gram[:3, :3], dF[:3] @ dF[:3].T)                          # its new row kept
+    x_new, _, _ = _anderson(x, f, w, f, x, dF, dG, gram, -1, 0)              # no history: the plain step
     assert np.array_equal(x_new, x + f)
 
 

@@ -688,14 +688,14 @@ def _at_points(NT, dNT, QT, g, X, dX):
     """X[c] = sum_a N_a Q[c, e + a] and dX[c] likewise with dN_a at point g, for every row c and element e."""
     nn, ne = NT.shape[1], NT.shape[2]
     for c in range(QT.shape[0]):
-        for e in range(ne):
-            s = 0.0
-            t = 0.0
-            for a in range(nn):
-                s += NT[g, a, e] * QT[c, e + a]
-                t += dNT[g, a, e] * QT[c, e + a]
-            X[c, e] = s
-            dX[c, e] = t
+        Xc, dXc = X[c], dX[c]
+        Xc[:] = 0.0
+        dXc[:] = 0.0
+        for a in range(nn):          # (the element loop innermost: vectorized; the sums in a's order)
+            Na, dNa, Qa = NT[g, a], dNT[g, a], QT[c, a:a + ne]
+            for e in range(ne):
+                Xc[e] += Na[e] * Qa[e]
+                dXc[e] += dNa[e] * Qa[e]
 
 
 @nb.njit(cache=True, nogil=True, fastmath={"contract"})
@@ -757,17 +757,22 @@ def residual_points(q, la, NT, dNT, wT, JT, G0T, K0T, kGT, kKT, n_ortho, forces)
         if ortho:
             for p in range(6):
                 Lp = WL[p]
+                Lp[:] = 0.0
+                for a in range(nn):
+                    Na, La = NT[g, a], LT[p, a:a + ne]
+                    for e in range(ne):
+                        Lp[e] += Na[e] * La[e]
+                c = 2.0 if p < 3 else 1.0
                 for e in range(ne):
-                    s = 0.0
-                    for a in range(nn):
-                        s += NT[g, a, e] * LT[p, e + a]
-                    Lp[e] = (2.0 if p < 3 else 1.0) * wT[g, e] * s
-            for e in range(ne):
-                w = wT[g, e]
-                for p in range(6):
-                    i, j = PAIRS[p, 0], PAIRS[p, 1]
-                    V[p, e] = w * (X[3 + 3 * i, e] * X[3 + 3 * j, e] + X[4 + 3 * i, e] * X[4 + 3 * j, e]
-                                   + X[5 + 3 * i, e] * X[5 + 3 * j, e] - (1.0 if i == j else 0.0))
+                    Lp[e] *= c * wT[g, e]
+            for p in range(6):
+                i, j = PAIRS[p, 0], PAIRS[p, 1]
+                delta = 1.0 if i == j else 0.0
+                Xi0, Xi1, Xi2 = X[3 + 3 * i], X[4 + 3 * i], X[5 + 3 * i]
+                Xj0, Xj1, Xj2 = X[3 + 3 * j], X[4 + 3 * j], X[5 + 3 * j]
+                Vp, wg = V[p], wT[g]
+                for e in range(ne):
+                    Vp[e] = wg[e] * (Xi0[e] * Xj0[e] + Xi1[e] * Xj1[e] + Xi2[e] * Xj2[e] - delta)
             for p in range(6):
                 for a in range(nn):
                     for e in range(ne):

@@ -83,36 +83,40 @@ def _spd_solve(A, b):
     return x, True
 
 
+@nb.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def _dot(x, y):
+    """x . y (summed in any order: vectorized)."""
+    v = 0.0
+    for i in range(x.shape[0]):
+        v += x[i] * y[i]
+    return v
+
+
 @nb.njit(cache=True, nogil=True)
-def _anderson(x, f, w, f_prev, gx_prev, dF, dG, stored, slot):
+def _anderson(x, f, w, f_prev, gx_prev, dF, dG, gram, stored, slot):
     """Anderson-mixed update of the fixed-point map x -> g(x) = x + f (Walker & Ni 2011).
 
     With ``stored`` >= 0 the pair (w (f - f_prev), g(x) - g_prev) goes into row ``slot`` of the ring
-    buffers dF, dG, and the ``stored`` pairs kept there give x_new = g(x) - dG^T gam with gam the
-    least-squares fit of w f by dF^T (Tikhonov 1e-14 trace); ``stored`` < 0 gives x_new = g(x).
-    Returns (x_new, g(x), the weighted max norm of x_new - x).
+    buffers dF, dG (and its products with the other ``stored`` rows into the Gram matrix ``gram`` =
+    dF dF^T, kept from call to call), and the ``stored`` pairs kept there give x_new = g(x) - dG^T gam
+    with gam the least-squares fit of w f by dF^T (Tikhonov 1e-14 trace); ``stored`` < 0 gives x_new =
+    g(x). Returns (x_new, g(x), the weighted max norm of x_new - x).
     """
     n = x.shape[0]
     gx = x + f
     x_new = gx.copy()
     if stored >= 0:
+        wf = f * w
         for i in range(n):
             dF[slot, i] = (f[i] - f_prev[i]) * w[i]
             dG[slot, i] = gx[i] - gx_prev[i]
         k = stored
-        A = np.zeros((k, k))
+        for r in range(k):
+            gram[slot, r] = gram[r, slot] = _dot(dF[slot], dF[r])
+        A = gram[:k, :k].copy()
         b = np.zeros(k)
         for r in range(k):
-            for c in range(r, k):
-                v = 0.0
-                for i in range(n):
-                    v += dF[r, i] * dF[c, i]
-                A[r, c] = v
-                A[c, r] = v
-            v = 0.0
-            for i in range(n):
-                v += dF[r, i] * f[i] * w[i]
-            b[r] = v
+            b[r] = _dot(dF[r], wf)
         tr = 0.0
         for r in range(k):
             tr += A[r, r]
@@ -481,7 +485,7 @@ class GeneralizedAlpha:
         nq = sys_.nq
         x = self._predict(k, s) if not full else np.concatenate((s.udot, s.la))
         n_aa = max(o.anderson, 1)
-        dF, dG = np.empty((n_aa, len(x))), np.empty((n_aa, len(x)))
+        dF, dG, gram = np.empty((n_aa, len(x))), np.empty((n_aa, len(x))), np.empty((n_aa, n_aa))
         stored = slot = 0
         f_prev = gx_prev = P = None
         prev = np.inf
@@ -501,10 +505,10 @@ class GeneralizedAlpha:
             f, P = self._solve(k, q, rhs, P)
             if o.anderson and f_prev is not None:
                 stored = min(stored + 1, o.anderson)
-                x_new, gx, step = _anderson(x, f, k.weights, f_prev, gx_prev, dF, dG, stored, slot)
+                x_new, gx, step = _anderson(x, f, k.weights, f_prev, gx_prev, dF, dG, gram, stored, slot)
                 slot = (slot + 1) % o.anderson
             else:
-                x_new, gx, step = _anderson(x, f, k.weights, f, x, dF, dG, -1, 0)
+                x_new, gx, step = _anderson(x, f, k.weights, f, x, dF, dG, gram, -1, 0)
             if not np.isfinite(step) or step > self.scales.length:
                 return None, fr, gr         # an increment as large as the model itself: diverging
             f_prev, gx_prev = f, gx
