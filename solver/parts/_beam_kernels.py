@@ -375,28 +375,38 @@ def nearest_rotations(d, o):
 
 
 @nb.njit(cache=True, nogil=True)
-def inertia_residual(indptr, indices, M, a, f, f_grav, load):
-    """M a - f - load f_grav with M in CSR (indptr, indices, M): the beam's Newton residual around
-    its forces f (eq. (3): the mass matrix is constant)."""
-    n = indptr.shape[0] - 1
-    R = np.empty(n)
-    for i in range(n):
-        v = 0.0
-        for k in range(indptr[i], indptr[i + 1]):
-            v += M[k] * a[indices[k]]
-        R[i] = v - f[i] - load * f_grav[i]
+def _band_product(Mb, a):
+    """M a for the beam's mass matrix as bands Mb (nodes, 2p+1, 12): (M a)[12A + c] = sum_b Mb[A, b, c]
+    a[12 (A + b - p) + c] (M couples equal components only, eq. (3))."""
+    nnodes, nb = Mb.shape[0], Mb.shape[1]
+    p = nb // 2
+    out = np.zeros(12 * nnodes)
+    for A in range(nnodes):
+        o = out[12 * A:12 * A + 12]
+        for b in range(max(0, p - A), min(nb, nnodes + p - A)):
+            m, x = Mb[A, b], a[12 * (A + b - p):12 * (A + b - p) + 12]
+            for c in range(12):
+                o[c] += m[c] * x[c]
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def inertia_residual(Mb, a, f, f_grav, load):
+    """M a - f - load f_grav with M as bands (:func:`_band_product`): the beam's Newton residual around
+    its forces f."""
+    R = _band_product(Mb, a)
+    for i in range(R.shape[0]):
+        R[i] -= f[i] + load * f_grav[i]
     return R
 
 
 @nb.njit(cache=True, nogil=True)
-def kinetic_energy(indptr, indices, M, u):
-    """u^T M u / 2 with M in CSR (indptr, indices, M)."""
+def kinetic_energy(Mb, u):
+    """u^T M u / 2 with M as bands (:func:`_band_product`)."""
+    Mu = _band_product(Mb, u)
     E = 0.0
-    for i in range(indptr.shape[0] - 1):
-        v = 0.0
-        for k in range(indptr[i], indptr[i + 1]):
-            v += M[k] * u[indices[k]]
-        E += u[i] * v
+    for i in range(u.shape[0]):
+        E += u[i] * Mu[i]
     return 0.5 * E
 
 
@@ -698,6 +708,55 @@ def _at_points(NT, dNT, QT, g, X, dX):
                 dXc[e] += dNa[e] * Qa[e]
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _add_constraints(NT, wT, g, X, V, GT):
+    """GT[p, e + a] += N_a w (d_i.d_j - delta_ij) at point g for the pairs p = (i, j) (eq. (4)), from the
+    directors X[3:12] at the point (:func:`_at_points`); V: work array (6, ne)."""
+    nn, ne = NT.shape[1], NT.shape[2]
+    for p in range(6):
+        i, j = PAIRS[p, 0], PAIRS[p, 1]
+        delta = 1.0 if i == j else 0.0
+        Xi0, Xi1, Xi2 = X[3 + 3 * i], X[4 + 3 * i], X[5 + 3 * i]
+        Xj0, Xj1, Xj2 = X[3 + 3 * j], X[4 + 3 * j], X[5 + 3 * j]
+        Vp, wg = V[p], wT[g]
+        for e in range(ne):
+            Vp[e] = wg[e] * (Xi0[e] * Xj0[e] + Xi1[e] * Xj1[e] + Xi2[e] * Xj2[e] - delta)
+    for p in range(6):
+        for a in range(nn):
+            for e in range(ne):
+                GT[p, e + a] += NT[g, a, e] * V[p, e]
+
+
+@nb.njit(cache=True, nogil=True)
+def _point_major_q(q, nnodes):
+    """q as (12, nnodes): a row per coordinate of the control points."""
+    QT = np.empty((12, nnodes))
+    for A in range(nnodes):
+        for c in range(12):
+            QT[c, A] = q[12 * A + c]
+    return QT
+
+
+@nb.njit(cache=True, nogil=True, fastmath={"contract"})
+def constraints_points(q, NT, dNT, wT, n_ortho):
+    """g of :func:`ortho_constraints` (eq. (4)) at the first ``n_ortho`` points of the point-major
+    table (:func:`point_major`, the full Gauss rule), every element at once as in
+    :func:`residual_points`."""
+    ng, nn, ne = NT.shape
+    nnodes = ne + nn - 1
+    QT = _point_major_q(q, nnodes)
+    GT = np.zeros((6, nnodes))
+    X, dX, V = np.empty((12, ne)), np.empty((12, ne)), np.empty((6, ne))
+    for g in range(n_ortho):
+        _at_points(NT, dNT, QT, g, X, dX)
+        _add_constraints(NT, wT, g, X, V, GT)
+    out = np.empty(6 * nnodes)
+    for A in range(nnodes):
+        for p in range(6):
+            out[6 * A + p] = GT[p, A]
+    return out
+
+
 @nb.njit(cache=True, nogil=True, fastmath={"contract"})
 def residual_points(q, la, NT, dNT, wT, JT, G0T, K0T, kGT, kKT, n_ortho, forces):
     """:func:`residual_forces` (``f_int + W la``, ``g``, E; eqs. (2) and (4)) on a B-spline mesh
@@ -711,10 +770,7 @@ def residual_points(q, la, NT, dNT, wT, JT, G0T, K0T, kGT, kKT, n_ortho, forces)
     ng, nn, ne = NT.shape
     nnodes = ne + nn - 1
     with_la = la.shape[0] > 0
-    QT = np.empty((12, nnodes))
-    for A in range(nnodes):
-        for c in range(12):
-            QT[c, A] = q[12 * A + c]
+    QT = _point_major_q(q, nnodes)
     LT = np.empty((6, nnodes))
     for A in range(nnodes if with_la else 0):
         for p in range(6):
@@ -765,18 +821,7 @@ def residual_points(q, la, NT, dNT, wT, JT, G0T, K0T, kGT, kKT, n_ortho, forces)
                 c = 2.0 if p < 3 else 1.0
                 for e in range(ne):
                     Lp[e] *= c * wT[g, e]
-            for p in range(6):
-                i, j = PAIRS[p, 0], PAIRS[p, 1]
-                delta = 1.0 if i == j else 0.0
-                Xi0, Xi1, Xi2 = X[3 + 3 * i], X[4 + 3 * i], X[5 + 3 * i]
-                Xj0, Xj1, Xj2 = X[3 + 3 * j], X[4 + 3 * j], X[5 + 3 * j]
-                Vp, wg = V[p], wT[g]
-                for e in range(ne):
-                    Vp[e] = wg[e] * (Xi0[e] * Xj0[e] + Xi1[e] * Xj1[e] + Xi2[e] * Xj2[e] - delta)
-            for p in range(6):
-                for a in range(nn):
-                    for e in range(ne):
-                        GT[p, e + a] += NT[g, a, e] * V[p, e]
+            _add_constraints(NT, wT, g, X, V, GT)
         if not forces:
             continue
         # the point gradients, a row (coordinate) at a time: eq. (2) and, with WL, the W la of eq. (4)

@@ -164,6 +164,11 @@ class DirectorBeam(Part):
         self._M_csr.sum_duplicates()
         self._M_csr.eliminate_zeros()
         self.mass_matrix_elements = Me
+        # M couples equal components of control points at most p apart: as bands (nodes, 2p+1, 12)
+        p, C = mesh.degree, self._M_csr.tocoo()
+        self._M_band = np.zeros((self.nnodes, 2 * p + 1, 12))
+        self._M_band[C.row // 12, C.col // 12 - C.row // 12 + p, C.row % 12] = C.data
+        assert np.all(C.row % 12 == C.col % 12)
         fe = np.einsum("eg,ega->ea", wJ, self._N) * s.rhoA          # (ne, nn)
         self._f_grav = np.zeros(self.nq)
         for x in range(3):
@@ -205,7 +210,8 @@ class DirectorBeam(Part):
         return self._f_grav
 
     def g(self, t, q):
-        return kern.ortho_constraints(np.ascontiguousarray(q), self.eldof, self._N, self._w, self.nla)
+        NT, dNT, wT = self._point_rule[:3]
+        return kern.constraints_points(np.ascontiguousarray(q), NT, dNT, wT, self._n_ortho)
 
     def g_q(self, t, q):
         Ge = kern.ortho_jacobian(np.ascontiguousarray(q), self.eldof, self._N, self._w)
@@ -221,9 +227,8 @@ class DirectorBeam(Part):
         (:func:`wilberviz.solver.parts._beam_kernels.residual_points`; the Part default calls five functions)."""
         f, g, _ = kern.residual_points(np.ascontiguousarray(q), np.ascontiguousarray(la), *self._point_rule,
                                        self._n_ortho, True)
-        M = self._M_csr
-        return kern.inertia_residual(M.indptr, M.indices, M.data, np.ascontiguousarray(a, dtype=np.float64), f,
-                                     self._f_grav, float(load)), g
+        return kern.inertia_residual(self._M_band, np.ascontiguousarray(a, dtype=np.float64), f, self._f_grav,
+                                     float(load)), g
 
     def W_la_q(self, t, q, la):
         Ke = kern.ortho_forces_jacobian(np.ascontiguousarray(la), self.eldof, self._N, self._w)
@@ -262,8 +267,7 @@ class DirectorBeam(Part):
         return kern.residual_points(np.ascontiguousarray(q), _NO_LA, *self._point_rule, self._n_ortho, False)[2]
 
     def energies(self, t, q, u):
-        M = self._M_csr
-        E_kin = kern.kinetic_energy(M.indptr, M.indices, M.data, np.ascontiguousarray(u, dtype=np.float64))
+        E_kin = kern.kinetic_energy(self._M_band, np.ascontiguousarray(u, dtype=np.float64))
         return {"E_kin_spring": E_kin, "E_strain": self.strain_energy(q), "E_grav": -self._f_grav @ q}
 
     def node_rotations(self, q_ref, q) -> np.ndarray:

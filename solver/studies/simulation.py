@@ -200,10 +200,11 @@ class Run:
     def record(self, s: State) -> tuple[np.ndarray, dict]:
         """The step row (STEP_COLUMNS) of state ``s``."""
         model = self.model
-        qb = model.bob_coordinates(s.q)
         E = model.system.energies(s.t, s.q, s.u)
         E["E_total"] = sum(E[k] for k in ENERGY_KEYS[:-1])
-        row = np.r_[s.t, qb, [E[k] for k in ENERGY_KEYS], s.iterations]
+        row = np.empty(len(STEP_COLUMNS))
+        row[0], row[1:7], row[-1] = s.t, model.bob_coordinates(s.q), s.iterations
+        row[7:-1] = [E[k] for k in ENERGY_KEYS]
         return row, E
 
     def frames(self, every: int | None = None, stop: Callable[[], bool] | None = None,
