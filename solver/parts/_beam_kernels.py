@@ -669,16 +669,25 @@ def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me,
                         for x in range(3):
                             m, n = 12 * b + 3 * f + x, 12 * c + 3 * f + x
                             A[m, n] += cM * Me[e, m, n]
-        for m in range(nd):
-            for n in range(m + 1, nd):
-                A[n, m] = A[m, n]
+        # into the control-point blocks, the lower triangle read from the upper one (A[m, n] = A[n, m])
         for a in range(nn):
             na = dofs[12 * a] // 12
             for b in range(nn):
                 blk = band[na, dofs[12 * b] // 12 - na + nn - 1]
-                for x in range(12):
+                if a < b:
+                    for x in range(12):
+                        Ax, bx = A[12 * a + x, 12 * b:12 * b + 12], blk[x]
+                        for y in range(12):
+                            bx[y] += Ax[y]
+                elif a > b:
                     for y in range(12):
-                        blk[x, y] += A[12 * a + x, 12 * b + y]
+                        Ay = A[12 * b + y, 12 * a:12 * a + 12]
+                        for x in range(12):
+                            blk[x, y] += Ay[x]
+                else:
+                    for x in range(12):
+                        for y in range(12):
+                            blk[x, y] += A[12 * a + min(x, y), 12 * a + max(x, y)]
 
 
 
