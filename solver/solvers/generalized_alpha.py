@@ -382,19 +382,21 @@ class GeneralizedAlpha:
         da = _max_weighted_difference(s1.a, s0.a, self._coord_scale)
         return h**2 * abs(self.beta - 1.0 / 6.0) * da
 
-    def attempt(self, s: State, h: float) -> State:
+    def attempt(self, s: State, h: float, final: bool = True) -> State:
         """One step of exactly ``h`` from ``s``; raises :class:`StepFailed` if Newton fails.
 
         Simplified Newton with Anderson acceleration: the factorization is reused across iterations and
         steps while the scaled error contracts by ``contraction`` per iteration; otherwise it is
-        refreshed at the current iterate. A step that fails is retried once from the last state's
-        (v', la) with a fresh matrix, twice the iterations, the matrix refreshed whenever the
-        contraction stalls (Newton proper), and solves in double precision.
+        refreshed at the current iterate. If ``final`` (the step control will not split the step
+        further), a step that fails is retried once from the last state's (v', la) with a fresh
+        matrix, twice the iterations, the matrix refreshed whenever the contraction stalls (Newton
+        proper), and solves in double precision; otherwise it fails at once and the control splits it,
+        which costs less than that retry (docs/performance.md, "Failed steps").
         """
         k = self._size(h)
         t = s.t + h
         fr = gr = np.nan
-        for retry in (False, True):
+        for retry in (False, True) if final else (False,):
             try:
                 if retry or k.factored_q is None:
                     self._factorize_at(k, s, t, np.concatenate((s.udot, s.la)), double=retry)
@@ -402,7 +404,7 @@ class GeneralizedAlpha:
                     self._factorize_at(k, s, t, self._predict(k, s))
                 result, fr, gr = self._iterate(k, s, t, fresh=retry, full=retry)
             except StepFailed:
-                if retry:
+                if retry or not final:
                     raise
                 continue
             if result is not None:
@@ -411,12 +413,13 @@ class GeneralizedAlpha:
                 k.history = (result.t, [np.concatenate((s.udot, s.la))] + older)
                 k.last_iterations = result.iterations
                 return result
-        k.factored_q = None
+        if final:
+            k.factored_q = None       # (a split step keeps the matrix: the larger step comes back later)
         finite = np.isfinite(fr) and np.isfinite(gr)
         o = self.newton
+        iterations = f"{o.max_iter} + {2 * o.max_iter}" if final else f"{o.max_iter}"
         raise StepFailed(t, max(fr / o.rtol, gr / o.gtol) if finite else np.nan, h,
-                         f"Newton did not converge in {o.max_iter} + {2 * o.max_iter} iterations" if finite
-                         else "NaN in the residual")
+                         f"Newton did not converge in {iterations} iterations" if finite else "NaN in the residual")
 
     # -- the parts of a step ----------------------------------------------------------------------
     def _kinematics(self, k: _StepSize, s: State, udot):

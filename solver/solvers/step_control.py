@@ -1,8 +1,9 @@
 """Step-size control on a grid of halvings of the nominal step.
 
 A control advances a state by one nominal step ``dt`` through the integrator's two functions, which
-it is given (docs/model.md#step-size-control): ``attempt(s, h)`` (one step of size h, raising
-:class:`StepFailed` when Newton fails) and ``local_error(s0, s1, h)`` (an estimate in metres). It
+it is given (docs/model.md#step-size-control): ``attempt(s, h, final)`` (one step of size h, raising
+:class:`StepFailed` when Newton fails; ``final``: no smaller step will be tried, so the attempt may
+spend what it takes) and ``local_error(s0, s1, h)`` (an estimate in metres). It
 knows nothing else of the integrator.
 """
 
@@ -30,7 +31,7 @@ class _State(Protocol):
     t: float
 
 
-Attempt = Callable[[_State, float], _State]
+Attempt = Callable[[_State, float, bool], _State]
 LocalError = Callable[[_State, _State, float], float]
 
 
@@ -87,7 +88,7 @@ class Halving:
             h = dt / (1 << level)
             tol = o.error_tolerance if s.t >= self._distrust_until else None
             try:
-                s1 = attempt(s, h)
+                s1 = attempt(s, h, level >= o.max_halvings)
                 err = local_error(s, s1, h) if tol is not None else 0.0
                 ok = tol is None or level >= o.max_halvings or not err > tol
             except StepFailed as exc:
