@@ -152,6 +152,20 @@ def test_anderson_update_is_the_least_squares_mix():
     assert np.array_equal(x_new, x + f)
 
 
+def test_a_failed_step_is_retried_only_where_it_cannot_be_split():
+    # an impossible tolerance makes every attempt fail; counting factorizations tells the retry
+    # (a fresh double-precision matrix, refreshed whenever it stalls) from a plain failure
+    dae = CartesianPendulum()
+    ig = GeneralizedAlpha(dae, 1e-2, 0.5, newton=NewtonOptions(max_iter=1, qtol=1e-30, rtol=1e-30, gtol=1e-30))
+    s = ig.initial_state(0.0, np.array([np.sin(THETA0), -np.cos(THETA0)]), np.zeros(2))
+    with pytest.raises(StepError, match="in 1 iterations"):
+        ig.attempt(s, 1e-2, final=False)
+    assert ig.stats.factorizations == 1          # the start's factorization only: no retry
+    with pytest.raises(StepError, match=r"in 1 \+ 2 iterations"):
+        ig.attempt(s, 1e-2, final=True)
+    assert ig.stats.factorizations >= 2          # the retry factored the matrix again
+
+
 def test_failed_step_names_time_residual_and_step():
     dae = CartesianPendulum()
     ig = GeneralizedAlpha(dae, 1e-2, 0.5, newton=NewtonOptions(max_iter=1, qtol=1e-30, rtol=1e-30, gtol=1e-30))

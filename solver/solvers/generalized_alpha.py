@@ -391,7 +391,7 @@ class GeneralizedAlpha:
         further), a step that fails is retried once from the last state's (v', la) with a fresh
         matrix, twice the iterations, the matrix refreshed whenever the contraction stalls (Newton
         proper), and solves in double precision; otherwise it fails at once and the control splits it,
-        which costs less than that retry (docs/performance.md, "Failed steps").
+        which costs less than that retry (docs/model.md#newton-iteration).
         """
         k = self._size(h)
         t = s.t + h
