@@ -775,7 +775,8 @@ class BlockTriLU(PatternLU):
 
     def _storage(self, dtype) -> tuple:
         """(work, rows, spans, reciprocal pivots, pivots, panel buffer, forward and backward streams) for
-        factors in ``dtype``, allocated once per pattern."""
+        factors in ``dtype``, allocated once per pattern (the float64 ones dropped again by a float32
+        factorization: a kept matrix rarely needs them)."""
         dtype = np.dtype(dtype)
         if dtype not in self._arrays:
             nw, nr, nf, nb = self._sizes
@@ -796,6 +797,7 @@ class BlockTriLU(PatternLU):
             return
         if single and self._factor_in(np.float32, J, raise_singular=False):
             self._single = self._check = True
+            self._arrays.pop(np.dtype(np.float64), None)    # (12 MB for the pendulum: made again if needed)
             return
         self._factor_in(np.float64, J)
 
