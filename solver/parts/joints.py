@@ -40,6 +40,13 @@ def _frame(kind, q, p, r_fixed, A_fixed):
     return r_fixed.copy(), np.zeros((3, 0)), A_fixed.copy(), np.zeros((3, 3, 0))
 
 
+def _evaluated(spec, q):
+    """A frame's (r, r_q, None, A, A_q, None) from :func:`_frame` (the frames' ``evaluate`` without
+    second derivatives)."""
+    r, r_q, A, A_q = _frame(spec[0], np.ascontiguousarray(q, dtype=np.float64), *spec[1:])
+    return r, r_q, None, A, A_q, None
+
+
 class BeamNodeFrame:
     """The control point ``node`` of a beam (its value at xi = 0 or 1 for an open knot vector)."""
 
@@ -47,17 +54,11 @@ class BeamNodeFrame:
         self.part, self.local = beam, beam.node_dofs(node)
         self.n = 12
         self.spec = (BEAM_NODE, np.zeros(3), np.zeros(3), np.eye(3))     # the arguments of _frame
-        self.r_q = np.zeros((3, 12))
-        self.r_q[:, 0:3] = np.eye(3)
-        self.A_q = np.zeros((3, 3, 12))
-        for i in range(3):
-            for x in range(3):
-                self.A_q[x, i, 3 + 3 * i + x] = 1.0
 
     def evaluate(self, q, second: bool = False):
         """r, r_q, r_qq, A, A_q, A_qq (None for vanishing second derivatives, and for all of them
         unless ``second``)."""
-        return q[0:3], self.r_q, None, q[3:12].reshape(3, 3).T, self.A_q, None
+        return _evaluated(self.spec, q)
 
     def rotation(self, q_ref, q):
         return self.part.node_rotations(q_ref, q)[0]
@@ -75,8 +76,7 @@ class BodyFrame:
     def evaluate(self, q, second: bool = False):
         if second:
             return body_point_second(np.ascontiguousarray(q, dtype=np.float64), self.p)
-        r, r_q, A, A_q = body_point(np.ascontiguousarray(q, dtype=np.float64), self.p)
-        return r, r_q, None, A, A_q, None
+        return _evaluated(self.spec, q)
 
     def rotation(self, q_ref, q):
         return relative_rotation(np.ascontiguousarray(q_ref[3:6], dtype=np.float64),
@@ -95,7 +95,7 @@ class FixedFrame:
         self.spec = (FIXED, np.zeros(3), np.ascontiguousarray(self.r), np.ascontiguousarray(self.A))
 
     def evaluate(self, q, second: bool = False):
-        return self.r, np.zeros((3, 0)), None, self.A, np.zeros((3, 3, 0)), None
+        return _evaluated(self.spec, q)
 
     def rotation(self, q_ref, q):
         return np.eye(3)
