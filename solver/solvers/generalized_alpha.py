@@ -40,6 +40,7 @@ import scipy.sparse.linalg as spla
 
 from .blocktri import BlockTriLU
 from .contracts import ConstrainedSystem, Corotating, LinearSolverFactory
+from .prediction import PREDICTORS, History, spd_solve
 from .step_control import Halving, HalvingOptions, StepFailed
 
 
@@ -54,33 +55,6 @@ def _newmark(q0, u0, a0, udot0, udot, am, af, beta, gamma, dt):
         q[i] = q0[i] + dt * u0[i] + dt * dt * ((0.5 - beta) * a0[i] + beta * ai)
         u[i] = u0[i] + dt * ((1 - gamma) * a0[i] + gamma * ai)
     return a, q, u
-
-
-@nb.njit(cache=True, nogil=True)
-def _spd_solve(A, b):
-    """(x with A x = b, True) for a small symmetric positive definite A by Cholesky (A is overwritten);
-    (b, False) if a pivot is not positive (A numerically singular)."""
-    k = b.shape[0]
-    for j in range(k):
-        for i in range(j):
-            A[j, j] -= A[j, i] * A[j, i]
-        if not A[j, j] > 0.0:
-            return b, False
-        A[j, j] = np.sqrt(A[j, j])
-        for r in range(j + 1, k):
-            for i in range(j):
-                A[r, j] -= A[r, i] * A[j, i]
-            A[r, j] /= A[j, j]
-    x = b.copy()
-    for j in range(k):
-        for i in range(j):
-            x[j] -= A[j, i] * x[i]
-        x[j] /= A[j, j]
-    for j in range(k - 1, -1, -1):
-        for i in range(j + 1, k):
-            x[j] -= A[i, j] * x[i]
-        x[j] /= A[j, j]
-    return x, True
 
 
 @nb.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
@@ -123,7 +97,7 @@ def _anderson(x, f, w, f_prev, gx_prev, dF, dG, gram, stored, slot):
         if tr > 0.0:                   # (else no differences at all: an iteration that stopped moving)
             for r in range(k):
                 A[r, r] += 1e-14 * tr
-            gam, ok = _spd_solve(A, b)
+            gam, ok = spd_solve(A, b)
             if ok:
                 for r in range(k):
                     for i in range(n):
@@ -214,8 +188,12 @@ class NewtonOptions:
     The kept matrix is refreshed mid-step when an increment exceeds ``contraction`` times the one
     before, and at the start of a step once it costs more than ``factorization_cost`` iterations'
     worth (0: only when stalled). ``anderson``: the memory of Anderson acceleration (0: plain
-    simplified Newton). ``predictor``: the start of the iteration from the last one, two or three
-    steps. ``single_precision_solves``: factor in float32 where the linear solver's check passes.
+    simplified Newton). ``predictor``: the start of the iteration from the last steps
+    (:class:`~wilberviz.solver.solvers.prediction.History`: "constant", "linear", "quadratic", or
+    "autoregressive", a recurrence fitted to the last steps, which follows the spring's vibration:
+    fewer iterations at dt 5e-4 and for the pulled-down starts, more refactorizations after the
+    paper's release at the app's step - not yet the default, docs/performance.md).
+    ``single_precision_solves``: factor in float32 where the linear solver's check passes.
     """
 
     rtol: float = 1e-6
@@ -229,8 +207,8 @@ class NewtonOptions:
     single_precision_solves: bool = True
 
     def __post_init__(self):
-        if self.predictor not in ("constant", "linear", "quadratic"):
-            raise ValueError(f"predictor = {self.predictor!r}: must be 'constant', 'linear' or 'quadratic'")
+        if self.predictor not in PREDICTORS:
+            raise ValueError(f"predictor = {self.predictor!r}: must be one of {', '.join(PREDICTORS)}")
         if not (isinstance(self.max_iter, int) and self.max_iter >= 1):
             raise ValueError(f"max_iter = {self.max_iter!r} is out of range: must be an integer >= 1")
         if not (isinstance(self.anderson, int) and self.anderson >= 0):
@@ -275,7 +253,7 @@ class _StepSize:
         self.factored_q = None       # q of the kept factorization; None: no valid factorization
         self.factored_at = 0         # the step count when it was made
         self.last_iterations = 0
-        self.history = None          # (t, [(v', la) of the steps before, newest first])
+        self.history = History(self.weights)     # the last steps' (v', la)
 
 
 class GeneralizedAlpha:
@@ -408,9 +386,8 @@ class GeneralizedAlpha:
                     raise
                 continue
             if result is not None:
-                # (v', la) of the last steps, newest first, for the next predictor
-                older = k.history[1][:1] if k.history is not None and k.history[0] == s.t else []
-                k.history = (result.t, [np.concatenate((s.udot, s.la))] + older)
+                k.history.push(s.t, np.concatenate((s.udot, s.la)), result.t,
+                               np.concatenate((result.udot, result.la)))
                 k.last_iterations = result.iterations
                 return result
         if final:
@@ -469,16 +446,9 @@ class GeneralizedAlpha:
         return P.apply(k.lu.solve(P.apply(rhs, transpose=True))), P
 
     def _predict(self, k: _StepSize, s: State) -> np.ndarray:
-        """Start of the iteration: (v', la) of the last step ("constant"), or extrapolated from the last
-        two ("linear") or three ("quadratic") steps of this size."""
-        x = np.concatenate((s.udot, s.la))
-        hist = k.history[1] if k.history is not None and k.history[0] == s.t else []
-        predictor = self.newton.predictor
-        if predictor == "quadratic" and len(hist) >= 2:
-            return 3.0 * x - 3.0 * hist[0] + hist[1]
-        if predictor in ("linear", "quadratic") and hist:
-            return 2.0 * x - hist[0]
-        return x
+        """Start of the iteration: (v', la) extrapolated from the last steps of this size
+        (:class:`~wilberviz.solver.solvers.prediction.History`)."""
+        return k.history.predict(s.t, np.concatenate((s.udot, s.la)), self.newton.predictor)
 
     def _iterate(self, k: _StepSize, s: State, t: float, fresh: bool, full: bool = False):
         """The Newton iteration of the step from ``s`` to ``t``: (the new state or None, the last force
