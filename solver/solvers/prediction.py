@@ -115,7 +115,7 @@ class History:
     docstring), with what the history holds. A history that does not end at (t, x) (another step size
     took the step before, or a converged step was rejected and split) gives x, and the next push
     starts it again from there; a method without enough steps falls back to the next simpler one.
-    "autoregressive" gives the parabola instead where it has missed less lately (``misses``: running
+    "autoregressive" gives the parabola instead where the parabola has missed less lately (``misses``: running
     means of both misses, measured at each push).
     ``weights`` measure x's entries as displacements (the fit's least squares).
 
