@@ -190,9 +190,8 @@ class NewtonOptions:
     worth (0: only when stalled). ``anderson``: the memory of Anderson acceleration (0: plain
     simplified Newton). ``predictor``: the start of the iteration from the last steps
     (:class:`~wilberviz.solver.solvers.prediction.History`: "constant", "linear", "quadratic", or
-    "autoregressive", a recurrence fitted to the last steps, which follows the spring's vibration:
-    fewer iterations at dt 5e-4 and for the pulled-down starts, more refactorizations after the
-    paper's release at the app's step - not yet the default, docs/performance.md).
+    "autoregressive", the default: a recurrence fitted to the last steps, which follows the
+    spring's vibration).
     ``single_precision_solves``: factor in float32 where the linear solver's check passes.
     """
 
@@ -202,7 +201,7 @@ class NewtonOptions:
     max_iter: int = 12
     contraction: float = 0.8
     anderson: int = 4
-    predictor: str = "quadratic"
+    predictor: str = "autoregressive"
     factorization_cost: float = 10.0
     single_precision_solves: bool = True
 

@@ -11,7 +11,8 @@ oscillation is two): what a linear system's free vibration at a fixed step is, m
 on the paper's run (docs/performance.md, "A predictor that follows the vibration"), it misses the
 converged (v', la) by 2-3 times less than the parabola. Where the step is too long for the vibration
 (the app's live step after the paper's release) it can miss by more: both are made at every step, and
-the one whose misses have been smaller lately (running means) starts the iteration.
+the one whose misses have been smaller lately (running means) starts the iteration. The integrator's
+default (:class:`~wilberviz.solver.solvers.generalized_alpha.NewtonOptions`).
 """
 
 from __future__ import annotations
@@ -115,8 +116,8 @@ class History:
     docstring), with what the history holds. A history that does not end at (t, x) (another step size
     took the step before, or a converged step was rejected and split) gives x, and the next push
     starts it again from there; a method without enough steps falls back to the next simpler one.
-    "autoregressive" gives the parabola instead where the parabola has missed less lately (``misses``: running
-    means of both misses, measured at each push).
+    "autoregressive" gives the parabola instead where the parabola has missed less lately
+    (``misses``: running means of both misses, measured at each push).
     ``weights`` measure x's entries as displacements (the fit's least squares).
 
     >>> signal = lambda j: np.array([1 + 0.5 * j + 0.9**j * np.cos(0.7 * j), 0.8**j * np.sin(1.9 * j)])
