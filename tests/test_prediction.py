@@ -66,6 +66,18 @@ def test_a_state_that_does_not_end_the_history_starts_it_again():
                                                         2 * modes(31) - other)
 
 
+def test_the_parabola_is_taken_where_it_has_missed_less():
+    h = fed(modes, 30)
+    starts = []
+    for j in range(30, 34):          # the motion goes on along the parabola: its misses are zero
+        x0 = h.x[0]
+        parabola = 3.0 * h.x[0] - 3.0 * h.x[1] + h.x[2]
+        starts.append(np.array_equal(h.predict(float(j), x0, "autoregressive"), parabola))
+        h.push(float(j), x0, j + 1.0, parabola)
+    assert h.misses[0] == 0.0 and h.misses[1] > 0.0
+    assert starts == [False, True, True, True]     # the recurrence first (no misses yet), then the parabola
+
+
 def test_the_converged_steps_do_not_depend_on_the_start_of_the_iteration():
     # Newton converges to the step's solution from any start near it: the same states to 1e-10 of the
     # pendulum's length (its tolerance is 1e-14), while the iterations differ

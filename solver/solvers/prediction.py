@@ -23,7 +23,6 @@ import numpy as np
 PREDICTORS = ("constant", "linear", "quadratic", "autoregressive")
 
 
-
 @nb.njit(cache=True, nogil=True)
 def spd_solve(A, b):
     """(x with A x = b, True) for a small symmetric positive definite A by Cholesky (A is overwritten);
