@@ -190,8 +190,8 @@ class NewtonOptions:
     worth (0: only when stalled). ``anderson``: the memory of Anderson acceleration (0: plain
     simplified Newton). ``predictor``: the start of the iteration from the last steps
     (:class:`~wilberviz.solver.solvers.prediction.History`: "constant", "linear", "quadratic", or
-    "autoregressive", the default: a recurrence fitted to the last steps, which follows the
-    spring's vibration).
+    "autoregressive": a recurrence fitted to the last steps, which follows the spring's vibration;
+    not the default: its one-iteration steps let the damped scheme gain energy, docs/performance.md).
     ``single_precision_solves``: factor in float32 where the linear solver's check passes.
     """
 
@@ -201,7 +201,7 @@ class NewtonOptions:
     max_iter: int = 12
     contraction: float = 0.8
     anderson: int = 4
-    predictor: str = "autoregressive"
+    predictor: str = "quadratic"
     factorization_cost: float = 10.0
     single_precision_solves: bool = True
 
