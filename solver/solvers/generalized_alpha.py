@@ -241,7 +241,8 @@ class _StepSize:
     the weights that measure increments as displacements, its own linear solver with the kept
     factorization (and the q it was built at), and the last steps' (v', la) for the predictor."""
 
-    def __init__(self, h: float, coefficients, coord_scale: np.ndarray, nla: int, mass: float):
+    def __init__(self, h: float, coefficients, coord_scale: np.ndarray, nla: int, mass: float,
+                 predictor: str = "quadratic"):
         am, af, _, beta, gamma = coefficients
         f = (1 - af) / (1 - am)
         self.h = h
@@ -252,7 +253,7 @@ class _StepSize:
         self.factored_q = None       # q of the kept factorization; None: no valid factorization
         self.factored_at = 0         # the step count when it was made
         self.last_iterations = 0
-        self.history = History(self.weights)     # the last steps' (v', la)
+        self.history = History(self.weights, recurrence=predictor == "autoregressive")   # the last (v', la)
 
 
 class GeneralizedAlpha:
@@ -308,7 +309,7 @@ class GeneralizedAlpha:
         k = self._sizes.get(h)
         if k is None:
             k = self._sizes[h] = _StepSize(h, (self.am, self.af, None, self.beta, self.gamma), self._coord_scale,
-                                           self.system.nla, self.scales.mass)
+                                           self.system.nla, self.scales.mass, self.newton.predictor)
         return k
 
     # -- initial state ----------------------------------------------------------------------------

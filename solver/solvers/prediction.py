@@ -119,7 +119,8 @@ class History:
     starts it again from there; a method without enough steps falls back to the next simpler one.
     "autoregressive" gives the parabola instead where the parabola has missed less lately
     (``misses``: running means of both misses, measured at each push).
-    ``weights`` measure x's entries as displacements (the fit's least squares).
+    ``weights`` measure x's entries as displacements (the fit's least squares); ``recurrence``: keep
+    the differences and their products for it (False: "autoregressive" gives the parabola).
 
     >>> signal = lambda j: np.array([1 + 0.5 * j + 0.9**j * np.cos(0.7 * j), 0.8**j * np.sin(1.9 * j)])
     >>> h = History(np.ones(2), order=4)
@@ -130,11 +131,11 @@ class History:
     True
     """
 
-    def __init__(self, weights: np.ndarray, order: int = 6, window: int = 8):
-        self.order, self.window = order, window
+    def __init__(self, weights: np.ndarray, order: int = 6, window: int = 8, recurrence: bool = True):
+        self.order, self.window, self.recurrence = order, window, recurrence
         self.w2 = np.ascontiguousarray(weights, dtype=float) ** 2
         n, L = len(weights), order + window
-        self.D, self.M = np.zeros((L, n)), np.zeros((L, L))
+        self.D, self.M = (np.zeros((L, n)), np.zeros((L, L))) if recurrence else (None, None)
         self.w = np.sqrt(self.w2)
         self.misses = np.zeros(2)     # running means of the parabola's and the recurrence's misses
         self._made = None             # (t, parabola, recurrence) of the last prediction
@@ -150,7 +151,7 @@ class History:
 
     def _append(self, t: float, x: np.ndarray) -> None:
         x = np.array(x, dtype=float)
-        if len(self.x) >= 2:
+        if self.recurrence and len(self.x) >= 2:
             _push(self.D, self.M, self.w2, x - 2.0 * self.x[0] + self.x[1], self.nd)
             self.nd += 1
         self.x = [x] + self.x[:2]
