@@ -191,7 +191,8 @@ class NewtonOptions:
     simplified Newton). ``predictor``: the start of the iteration from the last steps
     (:class:`~wilberviz.solver.solvers.prediction.History`: "constant", "linear", "quadratic", or
     "autoregressive": a recurrence fitted to the last steps, which follows the spring's vibration;
-    not the default: its one-iteration steps let the damped scheme gain energy, docs/performance.md).
+    not the default: starting where the vibration would go on, the damped scheme gains energy,
+    docs/performance.md).
     ``single_precision_solves``: factor in float32 where the linear solver's check passes.
     """
 

@@ -12,9 +12,10 @@ on the paper's run (docs/performance.md, "A predictor that follows the vibration
 converged (v', la) by 2-3 times less than the parabola. Where the step is too long for the vibration
 (the app's live step after the paper's release) it can miss by more: both are made at every step, and
 the one whose misses have been smaller lately (running means) starts the iteration. An option of
-:class:`~wilberviz.solver.solvers.generalized_alpha.NewtonOptions`, not its default: with it many calm
-steps end after one iteration, whose leftover error is biased - the damped scheme then gains energy
-(1e-5 J in the paper's first 4 s, where the parabola's run only loses it).
+:class:`~wilberviz.solver.solvers.generalized_alpha.NewtonOptions`, not its default: Newton stops within
+its tolerance of where it began, and a start that continues the fast vibration keeps a little of what
+the scheme's damping should take out - the damped scheme then gains energy (1e-5 J in the paper's
+first 4 s, where the parabola's run only loses it).
 """
 
 from __future__ import annotations
