@@ -193,13 +193,13 @@ def test_refactoring_the_same_pattern_reuses_the_maps():
     K = chain_kkt(30, rng)
     lu = BlockTriLU()
     lu.factor(K)
-    perm, dest, work = lu.perm, lu._dest, lu._storage(np.float64)[0]
+    perm, dest, work = lu.perm, lu._chain.dest, lu._chain.storage(np.float64)[0]
     b = rng.standard_normal(K.shape[0])
     for scale in (0.1, 0.5):
         K2 = K.copy()
         K2.data = K2.data * (1 + scale * rng.standard_normal(K2.nnz))      # same pattern, new values
         lu.factor(K2)
-        assert lu.perm is perm and lu._dest is dest and lu._storage(np.float64)[0] is work
+        assert lu.perm is perm and lu._chain.dest is dest and lu._chain.storage(np.float64)[0] is work
         assert rel_err(lu.solve(b), np.linalg.solve(K2.toarray(), b)) <= 1e-10
     # a matrix of another pattern gets its own maps
     lu.factor(block_banded([4] * 10, 1, rng))

@@ -562,21 +562,17 @@ def _pack_step(work, tptr, st, ex, n, m, ncp, F, fpos, B, bpos):
 
 
 @nb.njit(cache=True, nogil=True, fastmath=_FAST)
-def _solve(b, perm, F, B, rspan, dinv, ipiv, meta, nblocks):
-    """x with J x = b from the factors of :func:`_factor` (packed by :func:`_pack_step`), in one call:
-    gather into the block order (in the factors' precision), forward substitution with each step's
-    interchanges, back substitution, scatter back into float64. Rows go four at a time: one pass
-    over the solution computes their four dot products (over the columns where any of them is nonzero),
-    a small triangle finishes them; the factors are read as two contiguous streams."""
+def _forward(y, F, rspan, ipiv, meta, nblocks, k0, k1):
+    """Forward substitution of steps k0 <= k < k1 on y (block order, padded by a vector), each step's
+    interchanges first: its rows four at a time, one pass over y computing their four dot products
+    (over the columns where any of them is nonzero), a small triangle finishing them. Step k touches
+    blocks k and k + 1 only: a right-hand side zero in blocks 0..k0 needs the steps from k0 on (one
+    nonzero in the last block only: the last two steps)."""
     N = nblocks
     offs = meta[0:N + 1]
-    roff, fbase, bbase = meta[4 * N + 1:5 * N + 1], meta[6 * N + 2:7 * N + 2], meta[7 * N + 2:8 * N + 2]
-    n_all = b.shape[0]
+    roff, fbase = meta[4 * N + 1:5 * N + 1], meta[6 * N + 2:7 * N + 2]
     z = F.dtype.type(0)
-    y = np.zeros(n_all + _PAD, dtype=F.dtype)     # (padded: the last rows' dot products run on)
-    for i in range(n_all):
-        y[i] = b[perm[i]]
-    for k in range(N):
+    for k in range(k0, k1):
         o = offs[k]
         n = offs[k + 1] - o
         m = offs[min(k + 2, N)] - o
@@ -621,7 +617,18 @@ def _solve(b, perm, F, B, rspan, dinv, ipiv, meta, nblocks):
                 yk[i] -= a0
             pos += g * w
             i += g
-    for k in range(N - 1, -1, -1):
+
+
+@nb.njit(cache=True, nogil=True, fastmath=_FAST)
+def _backward(y, B, rspan, dinv, meta, nblocks, n_all, k0, k1):
+    """Back substitution of steps k1 > k >= k0 on y (block order, ``n_all`` unknowns, padded by a
+    vector), four rows at a time (:func:`_forward`). The last step alone gives the last block of the
+    solution from the forward substitution's."""
+    N = nblocks
+    offs = meta[0:N + 1]
+    roff, bbase = meta[4 * N + 1:5 * N + 1], meta[7 * N + 2:8 * N + 2]
+    z = B.dtype.type(0)
+    for k in range(k1 - 1, k0 - 1, -1):
         o = offs[k]
         n = offs[k + 1] - o
         nc = offs[min(k + 3, N)] - o
@@ -660,6 +667,19 @@ def _solve(b, perm, F, B, rspan, dinv, ipiv, meta, nblocks):
                 yk[i] = (yk[i] - a0) * dk[i]
                 pos += w
             i -= g
+
+
+@nb.njit(cache=True, nogil=True)
+def _solve(b, perm, F, B, rspan, dinv, ipiv, meta, nblocks):
+    """x with J x = b from the factors of :func:`_factor` (packed by :func:`_pack_step`), in one call:
+    gather into the block order (in the factors' precision), :func:`_forward`, :func:`_backward`,
+    scatter back into float64. The factors are read as two contiguous streams."""
+    n_all = b.shape[0]
+    y = np.zeros(n_all + _PAD, dtype=F.dtype)     # (padded: the last rows' dot products run on)
+    for i in range(n_all):
+        y[i] = b[perm[i]]
+    _forward(y, F, rspan, ipiv, meta, nblocks, 0, nblocks)
+    _backward(y, B, rspan, dinv, meta, nblocks, n_all, 0, nblocks)
     x = np.empty(n_all)
     for i in range(n_all):
         x[perm[i]] = y[i]
@@ -667,6 +687,87 @@ def _solve(b, perm, F, B, rspan, dinv, ipiv, meta, nblocks):
 
 
 # ---------------------------------------------------------------------------------------------------
+
+
+class Chain:
+    """One block-tridiagonal matrix in a fixed order (blocks of sizes ``b``): the storage layout of
+    its block rows, the map of its values into them, the kernels' offsets, and its factors in one or
+    two precisions. ``i``, ``j``: the row and column (in that order) of each value it will be given.
+    :class:`BlockTriLU` factors one; :class:`~wilberviz.solver.solvers.twin.TwinBlockTriLU` two."""
+
+    def __init__(self, i: np.ndarray, j: np.ndarray, b: np.ndarray):
+        N = len(b)
+        n = int(b.sum())
+        offs = np.r_[0, np.cumsum(b)].astype(np.int64)
+        block_of = np.repeat(np.arange(N), b)                      # block of each position in the order
+        bi, bj = block_of[i], block_of[j]
+        assert np.all(np.abs(bi - bj) <= 1), "the level partition is not block tridiagonal"
+        # Block row r is stored row-major over the columns of the step that first holds it (step r-1,
+        # for block row 0 step 0): block columns r-1..r+1, rows padded to whole vectors; then, for each
+        # step k >= 1, a buffer for what step k-1 left of block row k, over block columns k..k+2.
+        first = np.maximum(np.arange(N) - 1, 0)                    # that step
+        nc = np.array([offs[min(k + 3, N)] - offs[k] for k in range(N)], dtype=np.int64)
+        wide = (nc + _PAD - 1) // _PAD * _PAD
+        regw = wide[first]
+        reg = np.r_[0, np.cumsum(b * regw)].astype(np.int64)
+        wsize = np.r_[0, (b * wide)[1:]]
+        wbuf = reg[-1] + np.r_[0, np.cumsum(wsize)[:-1]].astype(np.int64)
+        col = j - offs[first[bi]]                                  # column in that step's numbering
+        dest = reg[bi] + (i - offs[bi]) * regw[bi] + col
+        self.dest = dest.astype(np.int32 if dest.max(initial=0) < 2**31 else np.int64)
+        self.span0 = np.zeros((2, n), dtype=np.int64)             # each row's first and last nonzero + 1
+        first_nz = np.full(n, n, dtype=np.int64)
+        np.minimum.at(first_nz, i, col)
+        np.maximum.at(self.span0[1], i, col + 1)
+        self.span0[0] = np.minimum(first_nz, self.span0[1])
+        m = np.array([offs[min(k + 2, N)] - offs[k] for k in range(N)], dtype=np.int64)
+        roff = np.r_[0, np.cumsum(m)[:-1]].astype(np.int64)
+        # the solve's streams, per step at most: forward m rows over n + 3 + a vector's columns, backward
+        # n rows over the step's columns plus each group's 6 entries
+        fsize, bsize = m * (b + 3 + _PAD), b * (wide + 2)
+        fbase, bbase = np.r_[0, np.cumsum(fsize)[:-1]], np.r_[0, np.cumsum(bsize)[:-1]]
+        # per step and block row, for the kernels: offsets of the blocks, of the block rows' storage and its
+        # row length, of the steps' buffers, of their rows in ``rows``, the steps' row lengths, the most
+        # rows of a step, the offsets of the steps in the solve's streams
+        self.meta = np.r_[offs, reg[:-1], regw, wbuf, roff, wide, m.max(), fbase, bbase].astype(np.int64)
+        self._sizes = (int(reg[-1] + wsize.sum()), int(m.sum()), int(fsize.sum()), int(bsize.sum()))
+        self.N, self.n, self.offs = N, n, offs
+        self._arrays = {}
+        self.lu = None
+
+    def storage(self, dtype) -> tuple:
+        """(work, rows, spans, reciprocal pivots, pivots, panel buffer, forward and backward streams) for
+        factors in ``dtype``, allocated once (:meth:`drop` frees them)."""
+        dtype = np.dtype(dtype)
+        if dtype not in self._arrays:
+            nw, nr, nf, nb = self._sizes
+            self._arrays[dtype] = (np.zeros(nw, dtype), np.zeros(nr, np.int64), np.zeros((2, nr), np.int64),
+                                   np.zeros(self.n, dtype), np.zeros(self.n, np.int64),
+                                   np.zeros((_NB, int(self.meta[6 * self.N + 1])), dtype),
+                                   np.zeros(nf, dtype), np.zeros(nb, dtype))
+        return self._arrays[dtype]
+
+    def drop(self, dtype) -> None:
+        """Free the storage in ``dtype`` (the float64 one after a float32 factorization: a kept matrix
+        rarely needs it; 12 MB for the pendulum, made again if needed)."""
+        self._arrays.pop(np.dtype(dtype), None)
+
+    def factor_args(self, dtype, data: np.ndarray) -> tuple:
+        """The arguments of :func:`_factor` for ``data`` (float64, in the order of ``i``, ``j``)."""
+        work, rows, rspan, dinv, ipiv, P, F, B = self.storage(dtype)
+        return (work, data, self.dest, self.span0, self.meta, self.N, rows, rspan, dinv, ipiv, P,
+                P.view(np.int64 if P.itemsize == 8 else np.int32), F, B)
+
+    def factored(self, dtype, info: int) -> None:
+        """Keep (or, after a zero pivot, forget) the factors :func:`_factor` left in the ``dtype`` storage."""
+        work, rows, rspan, dinv, ipiv, P, F, B = self.storage(dtype)
+        self.lu = None if info else (F, B, rspan, dinv, ipiv)
+
+    def factor(self, dtype, data: np.ndarray) -> int:
+        """Factor ``data`` in ``dtype``: 0, or 1 + the position of an exactly zero pivot."""
+        info = _factor(*self.factor_args(dtype, data))
+        self.factored(dtype, info)
+        return info
 
 
 class BlockTriLU(PatternLU):
@@ -691,7 +792,7 @@ class BlockTriLU(PatternLU):
 
     def __init__(self, weights: np.ndarray | None = None, single_tolerance: float = 0.05):
         super().__init__(weights, single_tolerance)
-        self._lu = None
+        self._chain = None
         self.fallback = None
         self.banded = True
         self._perm = None
@@ -719,8 +820,7 @@ class BlockTriLU(PatternLU):
         blocks do not pay."""
         n = J.shape[0]
         self._indptr, self._indices = J.indptr.copy(), J.indices.copy()
-        self._arrays = {}
-        self._lu = None
+        self._chain = None
         perm, levels = level_order(J)
         b = block_partition(levels)
         flops = float(step_flops(b).sum())
@@ -732,59 +832,12 @@ class BlockTriLU(PatternLU):
             self.fallback = BandLU(weights=self.weights, single_tolerance=self.single_tolerance)
             return
         self.banded, self.fallback = True, None
-        N = len(b)
         perm = order_within_blocks(_symmetric_graph(J), perm, b)
-        offs = np.r_[0, np.cumsum(b)].astype(np.int64)
         inv = np.empty(n, dtype=np.int64)
         inv[perm] = np.arange(n)
-        block_of = np.repeat(np.arange(N), b)                      # block of each position in the order
         cols = np.repeat(np.arange(n), np.diff(J.indptr))
-        i, j = inv[J.indices], inv[cols]                           # permuted row and column of each value
-        bi, bj = block_of[i], block_of[j]
-        assert np.all(np.abs(bi - bj) <= 1), "the level partition is not block tridiagonal"
-        # Block row r is stored row-major over the columns of the step that first holds it (step r-1,
-        # for block row 0 step 0): block columns r-1..r+1, rows padded to whole vectors; then, for each
-        # step k >= 1, a buffer for what step k-1 left of block row k, over block columns k..k+2.
-        first = np.maximum(np.arange(N) - 1, 0)                    # that step
-        nc = np.array([offs[min(k + 3, N)] - offs[k] for k in range(N)], dtype=np.int64)
-        wide = (nc + _PAD - 1) // _PAD * _PAD
-        regw = wide[first]
-        reg = np.r_[0, np.cumsum(b * regw)].astype(np.int64)
-        wsize = np.r_[0, (b * wide)[1:]]
-        wbuf = reg[-1] + np.r_[0, np.cumsum(wsize)[:-1]].astype(np.int64)
-        col = j - offs[first[bi]]                                  # column in that step's numbering
-        dest = reg[bi] + (i - offs[bi]) * regw[bi] + col
-        self._dest = dest.astype(np.int32 if dest.max() < 2**31 else np.int64)
-        self._span0 = np.zeros((2, n), dtype=np.int64)            # each row's first and last nonzero + 1
-        first_nz = np.full(n, n, dtype=np.int64)
-        np.minimum.at(first_nz, i, col)
-        np.maximum.at(self._span0[1], i, col + 1)
-        self._span0[0] = np.minimum(first_nz, self._span0[1])
-        m = np.array([offs[min(k + 2, N)] - offs[k] for k in range(N)], dtype=np.int64)
-        roff = np.r_[0, np.cumsum(m)[:-1]].astype(np.int64)
-        # the solve's streams, per step at most: forward m rows over n + 3 + a vector's columns, backward
-        # n rows over the step's columns plus each group's 6 entries
-        fsize, bsize = m * (b + 3 + _PAD), b * (wide + 2)
-        fbase, bbase = np.r_[0, np.cumsum(fsize)[:-1]], np.r_[0, np.cumsum(bsize)[:-1]]
-        # per step and block row, for the kernels: offsets of the blocks, of the block rows' storage and its
-        # row length, of the steps' buffers, of their rows in ``rows``, the steps' row lengths, the most
-        # rows of a step, the offsets of the steps in the solve's streams
-        self._meta = np.r_[offs, reg[:-1], regw, wbuf, roff, wide, m.max(), fbase, bbase].astype(np.int64)
-        self._sizes = (int(reg[-1] + wsize.sum()), int(m.sum()), int(fsize.sum()), int(bsize.sum()))
-        self._N, self._perm, self._n = N, perm, n
-
-    def _storage(self, dtype) -> tuple:
-        """(work, rows, spans, reciprocal pivots, pivots, panel buffer, forward and backward streams) for
-        factors in ``dtype``, allocated once per pattern (the float64 ones dropped again by a float32
-        factorization: a kept matrix rarely needs them)."""
-        dtype = np.dtype(dtype)
-        if dtype not in self._arrays:
-            nw, nr, nf, nb = self._sizes
-            self._arrays[dtype] = (np.zeros(nw, dtype), np.zeros(nr, np.int64), np.zeros((2, nr), np.int64),
-                                   np.zeros(self._n, dtype), np.zeros(self._n, np.int64),
-                                   np.zeros((_NB, int(self._meta[6 * self._N + 1])), dtype),
-                                   np.zeros(nf, dtype), np.zeros(nb, dtype))
-        return self._arrays[dtype]
+        self._chain = Chain(inv[J.indices], inv[cols], b)
+        self._perm = perm
 
     # -- factor and solve --------------------------------------------------------------------------
 
@@ -797,27 +850,23 @@ class BlockTriLU(PatternLU):
             return
         if single and self._factor_in(np.float32, J, raise_singular=False):
             self._single = self._check = True
-            self._arrays.pop(np.dtype(np.float64), None)    # (12 MB for the pendulum: made again if needed)
+            self._chain.drop(np.float64)
             return
         self._factor_in(np.float64, J)
 
     def _factor_in(self, dtype, J: sp.csc_matrix, raise_singular: bool = True) -> bool:
         """J's values into the block rows in ``dtype``, factored; False (or RuntimeError) if singular."""
-        work, rows, rspan, dinv, ipiv, P, F, B = self._storage(dtype)
-        data = np.ascontiguousarray(J.data, dtype=np.float64)
-        info = _factor(work, data, self._dest, self._span0, self._meta, self._N, rows, rspan, dinv,
-                       ipiv, P, P.view(np.int64 if P.itemsize == 8 else np.int32), F, B)
+        info = self._chain.factor(dtype, np.ascontiguousarray(J.data, dtype=np.float64))
         if info:
-            self._lu = None
             if raise_singular:
                 raise RuntimeError(f"Factor is exactly singular (pivot {info})")
             return False
-        self._lu = (F, B, rspan, dinv, ipiv)
         return True
 
     def _solve_factored(self, b: np.ndarray) -> np.ndarray:
-        F, B, rspan, dinv, ipiv = self._lu
-        return _solve(b, self._perm, F, B, rspan, dinv, ipiv, self._meta, self._N)
+        c = self._chain
+        F, B, rspan, dinv, ipiv = c.lu
+        return _solve(b, self._perm, F, B, rspan, dinv, ipiv, c.meta, c.N)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """x with J x = b (float64) for the last factored J."""
