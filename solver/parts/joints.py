@@ -16,7 +16,7 @@ import numba as nb
 import numpy as np
 
 from .base import FIRST_TRIPLE, NO_ROTATIONS, NO_TRIPLES, Part
-from .rigid_body import RigidBodyCardan, body_point, body_point_second, relative_rotation
+from .rigid_body import RigidBodyCardan, body_point, body_point_second, body_pose, mm, mtv, relative_rotation
 
 BEAM_NODE, BODY_POINT, FIXED = 0, 1, 2      # the frame kinds of :func:`_frame`
 
@@ -38,6 +38,20 @@ def _frame(kind, q, p, r_fixed, A_fixed):
     if kind == BODY_POINT:
         return body_point(q, p)
     return r_fixed.copy(), np.zeros((3, 0)), A_fixed.copy(), np.zeros((3, 3, 0))
+
+
+@nb.njit(cache=True, nogil=True)
+def _pose(kind, q, p, r_fixed, A_fixed):
+    """(r, A) of a frame of ``kind`` at q: :func:`_frame` without the derivatives."""
+    if kind == BEAM_NODE:
+        A = np.empty((3, 3))
+        for i in range(3):
+            for x in range(3):
+                A[x, i] = q[3 + 3 * i + x]
+        return q[0:3].copy(), A
+    if kind == BODY_POINT:
+        return body_pose(q, p)
+    return r_fixed.copy(), A_fixed.copy()
 
 
 def _evaluated(spec, q):
@@ -106,8 +120,8 @@ def _connection(r1, r1q, A1, A1q, r2, r2q, A2, A2q, W):
     """g = (r1 - r2, skew_rows(W A2^T A1)) and dg/dq (6, n1 + n2), frame 1's coordinates first, with
     skew_rows(X) = [X32 - X23, X13 - X31, X21 - X12] (1-based)."""
     n1, n2 = r1q.shape[1], r2q.shape[1]
-    WA2T = W @ A2.T
-    X = WA2T @ A1
+    WA2T = mm(W, A2.T)
+    X = mm(WA2T, A1)
     g = np.empty(6)
     for i in range(3):
         g[i] = r1[i] - r2[i]
@@ -128,10 +142,23 @@ def _connection_at(q, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W):
 
 
 @nb.njit(cache=True, nogil=True)
+def _connection_g(q, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W):
+    """g of :func:`_connection` alone (the frames' poses, no Jacobian)."""
+    r1, A1 = _pose(k1, q[:n1], p1, rf1, Af1)
+    r2, A2 = _pose(k2, q[n1:], p2, rf2, Af2)
+    X = mm(mm(W, A2.T), A1)
+    g = np.empty(6)
+    for i in range(3):
+        g[i] = r1[i] - r2[i]
+    g[3], g[4], g[5] = X[2, 1] - X[1, 2], X[0, 2] - X[2, 0], X[1, 0] - X[0, 1]
+    return g
+
+
+@nb.njit(cache=True, nogil=True)
 def _connection_residual(q, la, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W):
     """(-g_q^T la, g) of the connection at q: its share of the Newton residual in one call."""
     g, G = _connection_at(q, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W)
-    return -(G.T @ la), g
+    return -mtv(G, la), g
 
 
 @nb.njit(cache=True, nogil=True)
@@ -259,7 +286,7 @@ class RigidConnection(Part):
         return _connection_at(np.ascontiguousarray(q, dtype=np.float64), self._n1, *self._specs)
 
     def g(self, t, q):
-        return self._g_and_jacobian(q)[0]
+        return _connection_g(np.ascontiguousarray(q, dtype=np.float64), self._n1, *self._specs)
 
     def _g_q_dense(self, q):
         return self._g_and_jacobian(q)[1]

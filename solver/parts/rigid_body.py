@@ -31,6 +31,39 @@ def _elementary(axis, angle):
     return R
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def mm(A, B):
+    """A @ B for small matrices by loops (numba's @ calls BLAS, about a microsecond a call at 3 x 3)."""
+    n, k, m = A.shape[0], A.shape[1], B.shape[1]
+    C = np.zeros((n, m))
+    for i in range(n):
+        for l in range(k):
+            a = A[i, l]
+            for j in range(m):
+                C[i, j] += a * B[l, j]
+    return C
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def mv(A, x):
+    """A @ x for a small matrix by loops (:func:`mm`)."""
+    y = np.zeros(A.shape[0])
+    for i in range(A.shape[0]):
+        for l in range(A.shape[1]):
+            y[i] += A[i, l] * x[l]
+    return y
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def mtv(A, x):
+    """A^T @ x for a small matrix by loops (:func:`mm`)."""
+    y = np.zeros(A.shape[1])
+    for l in range(A.shape[0]):
+        for i in range(A.shape[1]):
+            y[i] += A[l, i] * x[l]
+    return y
+
+
 @nb.njit(cache=True)
 def _cardan(alpha, beta, gamma):
     Z = _elementary(2, alpha)
@@ -60,12 +93,13 @@ def body_point(q, p):
     Z = _elementary(2, q[3])
     X = _elementary(0, q[4])
     Y = _elementary(1, q[5])
-    A = Z[0] @ X[0] @ Y[0]
+    ZX = mm(Z[0], X[0])
+    A = mm(ZX, Y[0])
     A_q = np.zeros((3, 3, 6))
-    A_q[:, :, 3] = Z[1] @ X[0] @ Y[0]
-    A_q[:, :, 4] = Z[0] @ X[1] @ Y[0]
-    A_q[:, :, 5] = Z[0] @ X[0] @ Y[1]
-    r = q[0:3] + A @ p
+    A_q[:, :, 3] = mm(mm(Z[1], X[0]), Y[0])
+    A_q[:, :, 4] = mm(mm(Z[0], X[1]), Y[0])
+    A_q[:, :, 5] = mm(ZX, Y[1])
+    r = q[0:3] + mv(A, p)
     r_q = np.zeros((3, 6))
     for i in range(3):
         r_q[i, i] = 1.0
@@ -118,9 +152,16 @@ def _cardan_matrix(theta):
 
 
 @nb.njit(cache=True, nogil=True)
+def body_pose(q, p):
+    """r = r_S + A p and A = A_IK of the body point at offset p: :func:`body_point` without derivatives."""
+    A = _cardan_matrix(q[3:6])
+    return q[0:3] + mv(A, p), A
+
+
+@nb.njit(cache=True, nogil=True)
 def relative_rotation(theta_ref, theta):
     """A_IK(theta) A_IK(theta_ref)^T: the rotation that turns the body from theta_ref to theta."""
-    return _cardan_matrix(theta) @ _cardan_matrix(theta_ref).T
+    return mm(_cardan_matrix(theta), _cardan_matrix(theta_ref).T)
 
 
 def cardan_matrix(theta: np.ndarray) -> np.ndarray:
