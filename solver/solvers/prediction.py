@@ -55,6 +55,15 @@ def spd_solve(A, b):
 
 
 @nb.njit(cache=True, nogil=True)
+def _equal(x, y):
+    """x == y entry by entry (np.array_equal of two float vectors of one length, without temporaries)."""
+    for i in range(x.shape[0]):
+        if x[i] != y[i]:
+            return False
+    return True
+
+
+@nb.njit(cache=True, nogil=True)
 def _push(D, M, w2, d, nd):
     """Store the difference ``d`` as number ``nd`` in the ring D (row nd % len(D)) and its weighted
     products with every row into the ring's Gram table M (M[a, b] = sum w2 D[a] D[b])."""
@@ -148,7 +157,7 @@ class History:
         self.nd = 0          # differences stored since the chain began
 
     def _ends_at(self, t: float, x: np.ndarray) -> bool:
-        return self.t == t and bool(self.x) and np.array_equal(self.x[0], x)
+        return self.t == t and bool(self.x) and self.x[0].shape == x.shape and _equal(self.x[0], x)
 
     def _append(self, t: float, x: np.ndarray) -> None:
         x = np.array(x, dtype=float)
