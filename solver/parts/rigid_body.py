@@ -205,12 +205,12 @@ def _H_compiled(b, g):
 def _gyro_terms(H, H_t, ut, Theta):
     """(omega, H', Theta omega, v) with omega = H theta', H' = dH/dt and
     v = Theta H' theta' + omega x Theta omega, the vector of h = -H^T v (module docstring)."""
-    om = H @ ut
+    om = mv(H, ut)
     Hdot = np.zeros((3, 3))
     for k in range(3):
         Hdot += H_t[:, :, k] * ut[k]
-    Tom = Theta @ om
-    v = Theta @ (Hdot @ ut)
+    Tom = mv(Theta, om)
+    v = mv(Theta, mv(Hdot, ut))
     v[0] += om[1] * Tom[2] - om[2] * Tom[1]
     v[1] += om[2] * Tom[0] - om[0] * Tom[2]
     v[2] += om[0] * Tom[1] - om[1] * Tom[0]
@@ -232,11 +232,11 @@ def _residual(q, u, a, mass, Theta, gravity, load):
     """M a - h - load f_load in one call: (m (a_r - load g), H^T (Theta (H a_theta + H' theta')
     + omega x Theta omega)) (module docstring)."""
     H, H_t, _ = _H_compiled(q[4], q[5])
-    v = Theta @ (H @ a[3:6]) + _gyro_terms(H, H_t, u[3:6], Theta)[3]
+    v = mv(Theta, mv(H, a[3:6])) + _gyro_terms(H, H_t, u[3:6], Theta)[3]
     R = np.empty(6)
     for i in range(3):
         R[i] = mass * (a[i] - load * gravity[i])
-    R[3:] = H.T @ v
+    R[3:] = mtv(H, v)
     return R
 
 
@@ -244,8 +244,8 @@ def _residual(q, u, a, mass, Theta, gravity, load):
 def _energies(q, u, mass, Theta, gravity):
     """(translational, rotational kinetic, gravitational energy): m v.v / 2, omega.Theta omega / 2 with
     omega = H theta', -m g.r_S."""
-    om = _H_compiled(q[4], q[5])[0] @ u[3:6]
-    Tom = Theta @ om
+    om = mv(_H_compiled(q[4], q[5])[0], u[3:6])
+    Tom = mv(Theta, om)
     et = er = eg = 0.0
     for i in range(3):
         et += u[i] * u[i]
