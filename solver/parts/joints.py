@@ -16,7 +16,7 @@ import numba as nb
 import numpy as np
 
 from .base import FIRST_TRIPLE, NO_ROTATIONS, NO_TRIPLES, Part
-from .rigid_body import RigidBodyCardan, body_point, body_point_second, body_pose, mm, mtv, relative_rotation
+from .rigid_body import RigidBodyCardan, body_point, body_point_second, body_pose, mm, mv, relative_rotation
 
 BEAM_NODE, BODY_POINT, FIXED = 0, 1, 2      # the frame kinds of :func:`_frame`
 
@@ -158,7 +158,7 @@ def _connection_g(q, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W):
 def _connection_residual(q, la, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W):
     """(-g_q^T la, g) of the connection at q: its share of the Newton residual in one call."""
     g, G = _connection_at(q, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W)
-    return -mtv(G, la), g
+    return -mv(G.T, la), g
 
 
 @nb.njit(cache=True, nogil=True)

@@ -46,21 +46,11 @@ def mm(A, B):
 
 @nb.njit(cache=True, nogil=True, inline="always")
 def mv(A, x):
-    """A @ x for a small matrix by loops (:func:`mm`)."""
+    """A @ x for a small matrix by loops (:func:`mm`; A^T x is ``mv(A.T, x)``)."""
     y = np.zeros(A.shape[0])
     for i in range(A.shape[0]):
         for l in range(A.shape[1]):
             y[i] += A[i, l] * x[l]
-    return y
-
-
-@nb.njit(cache=True, nogil=True, inline="always")
-def mtv(A, x):
-    """A^T @ x for a small matrix by loops (:func:`mm`)."""
-    y = np.zeros(A.shape[1])
-    for l in range(A.shape[0]):
-        for i in range(A.shape[1]):
-            y[i] += A[l, i] * x[l]
     return y
 
 
@@ -236,7 +226,7 @@ def _residual(q, u, a, mass, Theta, gravity, load):
     R = np.empty(6)
     for i in range(3):
         R[i] = mass * (a[i] - load * gravity[i])
-    R[3:] = mtv(H, v)
+    R[3:] = mv(H.T, v)
     return R
 
 
