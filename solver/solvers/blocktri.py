@@ -562,17 +562,15 @@ def _pack_step(work, tptr, st, ex, n, m, ncp, F, fpos, B, bpos):
 
 
 @nb.njit(cache=True, nogil=True, fastmath=_FAST)
-def _forward(y, F, rspan, ipiv, meta, nblocks, k0, k1):
-    """Forward substitution of steps k0 <= k < k1 on y (block order, padded by a vector), each step's
+def _forward(y, F, rspan, ipiv, meta, nblocks):
+    """Forward substitution on y (block order, padded by a vector), step by step, each step's
     interchanges first: its rows four at a time, one pass over y computing their four dot products
-    (over the columns where any of them is nonzero), a small triangle finishing them. Step k touches
-    blocks k and k + 1 only: a right-hand side zero in blocks 0..k0 needs the steps from k0 on (one
-    nonzero in the last block only: the last two steps)."""
+    (over the columns where any of them is nonzero), a small triangle finishing them."""
     N = nblocks
     offs = meta[0:N + 1]
     roff, fbase = meta[4 * N + 1:5 * N + 1], meta[6 * N + 2:7 * N + 2]
     z = F.dtype.type(0)
-    for k in range(k0, k1):
+    for k in range(N):
         o = offs[k]
         n = offs[k + 1] - o
         m = offs[min(k + 2, N)] - o
@@ -620,15 +618,14 @@ def _forward(y, F, rspan, ipiv, meta, nblocks, k0, k1):
 
 
 @nb.njit(cache=True, nogil=True, fastmath=_FAST)
-def _backward(y, B, rspan, dinv, meta, nblocks, n_all, k0, k1):
-    """Back substitution of steps k1 > k >= k0 on y (block order, ``n_all`` unknowns, padded by a
-    vector), four rows at a time (:func:`_forward`). The last step alone gives the last block of the
-    solution from the forward substitution's."""
+def _backward(y, B, rspan, dinv, meta, nblocks, n_all):
+    """Back substitution on y (block order, ``n_all`` unknowns, padded by a vector), from the last
+    step to the first, four rows at a time (:func:`_forward`)."""
     N = nblocks
     offs = meta[0:N + 1]
     roff, bbase = meta[4 * N + 1:5 * N + 1], meta[7 * N + 2:8 * N + 2]
     z = B.dtype.type(0)
-    for k in range(k1 - 1, k0 - 1, -1):
+    for k in range(N - 1, -1, -1):
         o = offs[k]
         n = offs[k + 1] - o
         nc = offs[min(k + 3, N)] - o
@@ -678,8 +675,8 @@ def _solve(b, perm, F, B, rspan, dinv, ipiv, meta, nblocks):
     y = np.zeros(n_all + _PAD, dtype=F.dtype)     # (padded: the last rows' dot products run on)
     for i in range(n_all):
         y[i] = b[perm[i]]
-    _forward(y, F, rspan, ipiv, meta, nblocks, 0, nblocks)
-    _backward(y, B, rspan, dinv, meta, nblocks, n_all, 0, nblocks)
+    _forward(y, F, rspan, ipiv, meta, nblocks)
+    _backward(y, B, rspan, dinv, meta, nblocks, n_all)
     x = np.empty(n_all)
     for i in range(n_all):
         x[perm[i]] = y[i]
@@ -693,7 +690,7 @@ class Chain:
     """One block-tridiagonal matrix in a fixed order (blocks of sizes ``b``): the storage layout of
     its block rows, the map of its values into them, the kernels' offsets, and its factors in one or
     two precisions. ``i``, ``j``: the row and column (in that order) of each value it will be given.
-    :class:`BlockTriLU` factors one; :class:`~wilberviz.solver.solvers.twin.TwinBlockTriLU` two."""
+    :class:`BlockTriLU` factors one."""
 
     def __init__(self, i: np.ndarray, j: np.ndarray, b: np.ndarray):
         N = len(b)
