@@ -22,27 +22,9 @@ BEAM_NODE, BODY_POINT, FIXED = 0, 1, 2      # the frame kinds of :func:`_frame`
 
 
 @nb.njit(cache=True, nogil=True)
-def _frame(kind, q, p, r_fixed, A_fixed):
-    """(r, r_q, A, A_q) of a frame of ``kind`` at its coordinates q: a beam's control point (A = [d1 d2
-    d3], linear in q), a body point at offset p (:func:`body_point`) or a fixed frame (r_fixed, A_fixed)."""
-    if kind == BEAM_NODE:
-        r_q = np.zeros((3, 12))
-        A = np.empty((3, 3))
-        A_q = np.zeros((3, 3, 12))
-        for i in range(3):
-            r_q[i, i] = 1.0
-            for x in range(3):
-                A[x, i] = q[3 + 3 * i + x]
-                A_q[x, i, 3 + 3 * i + x] = 1.0
-        return q[0:3].copy(), r_q, A, A_q
-    if kind == BODY_POINT:
-        return body_point(q, p)
-    return r_fixed.copy(), np.zeros((3, 0)), A_fixed.copy(), np.zeros((3, 3, 0))
-
-
-@nb.njit(cache=True, nogil=True)
 def _pose(kind, q, p, r_fixed, A_fixed):
-    """(r, A) of a frame of ``kind`` at q: :func:`_frame` without the derivatives."""
+    """(r, A) of a frame of ``kind`` at its coordinates q: a beam's control point (A = [d1 d2 d3], linear
+    in q), a body point at offset p (:func:`body_pose`) or a fixed frame (r_fixed, A_fixed)."""
     if kind == BEAM_NODE:
         A = np.empty((3, 3))
         for i in range(3):
@@ -52,6 +34,23 @@ def _pose(kind, q, p, r_fixed, A_fixed):
     if kind == BODY_POINT:
         return body_pose(q, p)
     return r_fixed.copy(), A_fixed.copy()
+
+
+@nb.njit(cache=True, nogil=True)
+def _frame(kind, q, p, r_fixed, A_fixed):
+    """(r, r_q, A, A_q): :func:`_pose` with the first derivatives (:func:`body_point` for a body point)."""
+    if kind == BODY_POINT:
+        return body_point(q, p)
+    r, A = _pose(kind, q, p, r_fixed, A_fixed)
+    if kind == FIXED:
+        return r, np.zeros((3, 0)), A, np.zeros((3, 3, 0))
+    r_q = np.zeros((3, 12))
+    A_q = np.zeros((3, 3, 12))
+    for i in range(3):
+        r_q[i, i] = 1.0
+        for x in range(3):
+            A_q[x, i, 3 + 3 * i + x] = 1.0
+    return r, r_q, A, A_q
 
 
 def _evaluated(spec, q):
@@ -115,17 +114,24 @@ class FixedFrame:
         return np.eye(3)
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _gap(r1, A1, r2, WA2T):
+    """g = (r1 - r2, skew_rows(WA2T A1)) (:func:`_connection`)."""
+    X = mm(WA2T, A1)
+    g = np.empty(6)
+    for i in range(3):
+        g[i] = r1[i] - r2[i]
+    g[3], g[4], g[5] = X[2, 1] - X[1, 2], X[0, 2] - X[2, 0], X[1, 0] - X[0, 1]
+    return g
+
+
 @nb.njit(cache=True, nogil=True)
 def _connection(r1, r1q, A1, A1q, r2, r2q, A2, A2q, W):
     """g = (r1 - r2, skew_rows(W A2^T A1)) and dg/dq (6, n1 + n2), frame 1's coordinates first, with
     skew_rows(X) = [X32 - X23, X13 - X31, X21 - X12] (1-based)."""
     n1, n2 = r1q.shape[1], r2q.shape[1]
     WA2T = mm(W, A2.T)
-    X = mm(WA2T, A1)
-    g = np.empty(6)
-    for i in range(3):
-        g[i] = r1[i] - r2[i]
-    g[3], g[4], g[5] = X[2, 1] - X[1, 2], X[0, 2] - X[2, 0], X[1, 0] - X[0, 1]
+    g = _gap(r1, A1, r2, WA2T)
     G = np.zeros((6, n1 + n2))
     G[:3, :n1] = r1q
     G[:3, n1:] = -r2q
@@ -146,12 +152,7 @@ def _connection_g(q, n1, k1, p1, rf1, Af1, k2, p2, rf2, Af2, W):
     """g of :func:`_connection` alone (the frames' poses, no Jacobian)."""
     r1, A1 = _pose(k1, q[:n1], p1, rf1, Af1)
     r2, A2 = _pose(k2, q[n1:], p2, rf2, Af2)
-    X = mm(mm(W, A2.T), A1)
-    g = np.empty(6)
-    for i in range(3):
-        g[i] = r1[i] - r2[i]
-    g[3], g[4], g[5] = X[2, 1] - X[1, 2], X[0, 2] - X[2, 0], X[1, 0] - X[0, 1]
-    return g
+    return _gap(r1, A1, r2, mm(W, A2.T))
 
 
 @nb.njit(cache=True, nogil=True)
