@@ -749,21 +749,13 @@ class Chain:
         rarely needs it; 12 MB for the pendulum, made again if needed)."""
         self._arrays.pop(np.dtype(dtype), None)
 
-    def factor_args(self, dtype, data: np.ndarray) -> tuple:
-        """The arguments of :func:`_factor` for ``data`` (float64, in the order of ``i``, ``j``)."""
-        work, rows, rspan, dinv, ipiv, P, F, B = self.storage(dtype)
-        return (work, data, self.dest, self.span0, self.meta, self.N, rows, rspan, dinv, ipiv, P,
-                P.view(np.int64 if P.itemsize == 8 else np.int32), F, B)
-
-    def factored(self, dtype, info: int) -> None:
-        """Keep (or, after a zero pivot, forget) the factors :func:`_factor` left in the ``dtype`` storage."""
-        work, rows, rspan, dinv, ipiv, P, F, B = self.storage(dtype)
-        self.lu = None if info else (F, B, rspan, dinv, ipiv)
-
     def factor(self, dtype, data: np.ndarray) -> int:
-        """Factor ``data`` in ``dtype``: 0, or 1 + the position of an exactly zero pivot."""
-        info = _factor(*self.factor_args(dtype, data))
-        self.factored(dtype, info)
+        """Factor ``data`` (float64, in the order of ``i``, ``j``) in ``dtype`` with :func:`_factor`: 0,
+        or 1 + the position of an exactly zero pivot (then no factors are kept)."""
+        work, rows, rspan, dinv, ipiv, P, F, B = self.storage(dtype)
+        info = _factor(work, data, self.dest, self.span0, self.meta, self.N, rows, rspan, dinv, ipiv, P,
+                       P.view(np.int64 if P.itemsize == 8 else np.int32), F, B)
+        self.lu = None if info else (F, B, rspan, dinv, ipiv)
         return info
 
 
