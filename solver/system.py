@@ -208,18 +208,21 @@ class System:
         return R, g
 
     def iteration_matrix(self, t, q, u, a, la, cM: float, cK: float, cD: float,
-                         load: float = 1.0) -> sp.csc_matrix:
+                         load: float = 1.0, stress_q=None) -> sp.csc_matrix:
         """The Newton matrix of implicit integrators, assembled in one pass (CSC):
 
         ``[[cM M + cK (d(Ma)/dq - dh/dq - load df_load/dq - d(W la)/dq) - cD dh/du, -W], [W^T, 0]]``
 
         Each part gives its terms (:meth:`Part.iteration_terms`: one combined array for parts with a
         one-pass override); every term is scattered with its coefficient by the assembler.
+        ``stress_q``: the configuration whose stresses the parts' geometric stiffness takes
+        (:meth:`Part.iteration_terms`; None: q's own).
         """
         n = self.nq
         blocks = []
         for p, qi, _, qs, ls, kkt_rows in self._index:
-            terms, G = p.iteration_terms(t, q[qs], u[qs], a[qs], la[ls], cM, cK, cD, load)
+            terms, G = p.iteration_terms(t, q[qs], u[qs], a[qs], la[ls], cM, cK, cD, load,
+                                         None if stress_q is None else stress_q[qs])
             for r, c, v, coef in terms:
                 if len(r) and coef != 0.0:
                     blocks.append((r, c, v, qi, qi, coef))

@@ -141,3 +141,33 @@ def test_linear_solvers_land_on_the_same_steps(model):
         assert np.abs(pose[3:] - ref[3:]).max() < n * qtol / model.length_scale, key
         # the rounding of float32 factors barely slows the iteration
         assert iterations[key] <= 1.1 * iterations[(BandLU, False)], key
+
+
+@pytest.mark.slow
+def test_refreshes_made_ahead_land_on_the_same_steps(model, monkeypatch):
+    # 400 steps of the paper's release with the start-of-step refreshes made for a configuration a step
+    # ahead (the default, NewtonOptions.refresh_ahead) and at the step's start: the matrix changes the
+    # iteration, not its fixed point, so the steps differ by at most about n qtol (as above).
+    from wilberviz.solver.studies.simulation import Run
+
+    ahead = []
+    plain = model.system.iteration_matrix
+
+    def spy(*args, stress_q=None, **kw):
+        ahead.append(stress_q is not None)
+        return plain(*args, stress_q=stress_q, **kw)
+
+    poses = {}
+    for refresh_ahead in (0.0, 1.0):
+        run = Run(model, RunSettings(t_end=0.2, dt=5e-4))
+        gi = run.integrator
+        gi.newton = replace(gi.newton, refresh_ahead=refresh_ahead)
+        monkeypatch.setattr(model.system, "iteration_matrix", spy)
+        ahead.clear()
+        s = deque(gi.integrate(run.state0, 0.2), maxlen=1).pop()
+        monkeypatch.undo()
+        poses[refresh_ahead] = model.bob_coordinates(s.q)
+        assert any(ahead) == (refresh_ahead > 0) and len(ahead) > 3, (refresh_ahead, ahead)
+    n, qtol = 400, gi.newton.qtol
+    assert np.abs(poses[1.0][:3] - poses[0.0][:3]).max() < n * qtol
+    assert np.abs(poses[1.0][3:] - poses[0.0][3:]).max() < n * qtol / model.length_scale

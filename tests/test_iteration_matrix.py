@@ -96,3 +96,33 @@ def test_one_pass_terms_are_the_default_terms():
         else:
             assert_close(sp.coo_matrix((G[2], (G[0], G[1])), shape=(p.nla, n)).tocsr(),
                          sp.coo_matrix((G_ref[2], (G_ref[0], G_ref[1])), shape=(p.nla, n)).tocsr())
+
+
+def test_stress_q_takes_the_stresses_of_that_configuration():
+    # The strains (Gamma = r'.d_i, K_i = (d_k.d_j' - d_j.d_k')/2, eq. (1)) are bilinear in q, so the
+    # stiffness is a material term of q alone plus a geometric term linear in the stresses. With the
+    # stresses of the stress-free reference q0 only the material term is left: that of a beam whose
+    # reference is q itself, at q (q's centreline is q0's: the beams share the reference lengths J of
+    # eq. (1); the directors differ). And stress_q = q changes nothing.
+    s, bob = small_system()
+    beam = s.parts[0]
+    q, u, a, la = random_state(s, bob)
+    qi = s.coordinates(beam)
+    ub, ab, lb = u[qi], a[qi], la[s.multipliers(beam)]
+    qb = beam.q0 + np.where(beam.length_coordinates, 0.0, 1e-3 * RNG.standard_normal(beam.nq))
+    at_q = DirectorBeam(beam.mesh, beam.section, qb.reshape(-1, 12), stabilization=0.01)
+    args = (0.0, 1.3, 0.2, 1.0)                 # cM = 0: the stiffness and the multipliers' term
+
+    def dense(part, stress=None):
+        terms, _ = part.iteration_terms(0.0, qb, ub, ab, lb, *args, stress_q=stress)
+        out = np.zeros((beam.nq, beam.nq))
+        for r, c, v, coef in terms:
+            np.add.at(out, (r, c), coef * np.asarray(v).ravel())
+        return out
+
+    plain = dense(beam)
+    scale = np.abs(plain).max()
+    assert np.abs(dense(beam, qb) - plain).max() <= 1e-12 * scale
+    material = dense(beam, beam.q0)
+    assert np.abs(material - plain).max() > 1e-6 * scale          # the stresses do move the matrix
+    assert np.abs(material - dense(at_q)).max() <= 1e-11 * scale

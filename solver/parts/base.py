@@ -111,12 +111,15 @@ class Part:
         Wla = self.W_la(t, q, la)
         return (-Wla if R is None else R - Wla), self.g(t, q)
 
-    def iteration_terms(self, t, q, u, a, la, cM: float, cK: float, cD: float, load: float = 1.0):
+    def iteration_terms(self, t, q, u, a, la, cM: float, cK: float, cD: float, load: float = 1.0,
+                        stress_q=None):
         """This part's share of the Newton matrix: ``(terms, G)``, ``terms`` a list of ``(r, c, v, coef)``
         (local triplets on the part's q x q, each scaled by coef) summing to
         ``cM M + cK (Mu_q - h_q - load f_load_q - W_la_q) - cD h_u``, and ``G`` the g_q triplets (None
         without multipliers). The triplet index arrays must be the same objects from call to call (the
         assembler then reuses its scatter maps); values may live in a buffer the next call overwrites.
+        ``stress_q``: a configuration whose stresses the stress-dependent (geometric) stiffness takes
+        instead of q's own, for a matrix at a predicted q (a part without such terms ignores it).
         """
         terms = [(*self.M(t, q), cM), (*self.Mu_q(t, q, a), cK), (*self.h_q(t, q, u), -cK),
                  (*self.f_load_q(t, q), -cK * load), (*self.h_u(t, q, u), -cD)]

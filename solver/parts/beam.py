@@ -234,12 +234,14 @@ class DirectorBeam(Part):
         Ke = kern.ortho_forces_jacobian(np.ascontiguousarray(la), self.eldof, self._N, self._w)
         return self._pat_qq[0], self._pat_qq[1], Ke.ravel()
 
-    def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0):
+    def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0, stress_q=None):
         """The Newton matrix's beam share in one compiled pass
         (:func:`wilberviz.solver.parts._beam_kernels.iteration_blocks`):
         the single term ``cM M + cK (K - d(W la)/dq)`` as control-point blocks and g_q's nonzeros
         (without the structural zeros of g_q's element blocks: g never reads r), in buffers the next
-        call overwrites (the beam's h_u and f_load_q vanish, its Mu_q too: M is constant)."""
+        call overwrites (the beam's h_u and f_load_q vanish, its Mu_q too: M is constant). With
+        ``stress_q`` the second-order terms of K take the strains Gamma - Gamma_0, K - K_0 of that
+        configuration (eq. (2): the stress resultants), the rest q's."""
         if self._iter_buffers is None:
             ne, nd = self.eldof.shape
             p = self.mesh.degree
@@ -259,7 +261,14 @@ class DirectorBeam(Part):
             self._pat_g_compact = (np.ascontiguousarray(self.ella[e, r]).ravel(),
                                    np.ascontiguousarray(self.eldof[e, c]).ravel())
         band, Ge = self._iter_buffers
-        kern.iteration_blocks(np.ascontiguousarray(q), np.ascontiguousarray(la), self.eldof, *self._energy_rule,
+        q = np.ascontiguousarray(q)
+        rule = self._energy_rule
+        if stress_q is not None:             # reference strains shifted by q's strains less stress_q's
+            N, dN, w, J, Gam0, Kap0, kG, kK = rule
+            Gq, Kq = kern.strains(q, self.eldof, N, dN, J)
+            Gs, Ks = kern.strains(np.ascontiguousarray(stress_q), self.eldof, N, dN, J)
+            rule = (N, dN, w, J, Gam0 + (Gq - Gs), Kap0 + (Kq - Ks), kG, kK)
+        kern.iteration_blocks(q, np.ascontiguousarray(la), self.eldof, *rule,
                               self._n_ortho, self.mass_matrix_elements, float(cM), float(cK), band, Ge)
         return [(*self._pat_band, band.reshape(-1), 1.0)], (*self._pat_g_compact, Ge.reshape(-1))
 

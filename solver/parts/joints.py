@@ -312,7 +312,7 @@ class RigidConnection(Part):
                                 c(r2qq, _NO_R_QQ), c(A2, None), c(A2q, None), c(A2qq, _NO_A_QQ))
         return self._pat_qq[0], self._pat_qq[1], K.ravel()
 
-    def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0):
+    def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0, stress_q=None):
         """-cK d(g_q^T la)/dq as one compiled block, and g_q (the default without the zero terms)."""
         return [(*self.W_la_q(t, q, la), -cK)], self.g_q(t, q)
 

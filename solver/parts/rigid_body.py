@@ -398,7 +398,7 @@ class RigidBodyCardan(Part):
     def f_load(self, t, q):
         return np.concatenate((self.mass * self.gravity, np.zeros(3)))
 
-    def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0):
+    def iteration_terms(self, t, q, u, a, la, cM, cK, cD, load=1.0, stress_q=None):
         """``cM M + cK (Mu_q - h_q) - cD h_u`` as one compiled 6 x 6 block (f_load_q vanishes)."""
         c = np.ascontiguousarray
         A = _newton_block(c(q, dtype=np.float64), c(u, dtype=np.float64), c(a, dtype=np.float64), self.mass,

@@ -40,7 +40,9 @@ class ConstrainedSystem(Protocol):
 
     def iteration_matrix(self, t: float, q: np.ndarray, u: np.ndarray, a: np.ndarray, la: np.ndarray,
                          cM: float, cK: float, cD: float) -> sp.csc_matrix:
-        """``[[cM M + cK d(M a - h - W la)/dq - cD dh/du, -W], [W^T, 0]]`` (CSC)."""
+        """``[[cM M + cK d(M a - h - W la)/dq - cD dh/du, -W], [W^T, 0]]`` (CSC). A system may take an
+        optional keyword ``stress_q``, a configuration whose stresses the geometric stiffness takes (for
+        a matrix made at an extrapolated q: NewtonOptions.refresh_ahead)."""
         ...
 
 

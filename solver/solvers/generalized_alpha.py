@@ -30,6 +30,7 @@ docs/performance.md (#why-these-linear-solvers and "Earlier findings").
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -187,8 +188,12 @@ class NewtonOptions:
 
     The kept matrix is refreshed mid-step when an increment exceeds ``contraction`` times the one
     before, and at the start of a step once it costs more than ``factorization_cost`` iterations'
-    worth (0: only when stalled). ``anderson``: the memory of Anderson acceleration (0: plain
-    simplified Newton). ``predictor``: the start of the iteration from the last steps
+    worth (0: only when stalled). Such a start-of-step refresh is made for the configuration
+    ``refresh_ahead`` steps past the step's end, at most half as many as the old matrix served
+    (extrapolated, with the last step's stresses, where the system's iteration matrix takes
+    ``stress_q``; 0: at the step's start), so that the matrix goes stale on both sides of the point it
+    is exact at (docs/performance.md, "Session of 2026-12-24"). ``anderson``: the memory of Anderson
+    acceleration (0: plain simplified Newton). ``predictor``: the start of the iteration from the last steps
     (:class:`~wilberviz.solver.solvers.prediction.History`: "constant", "linear", "quadratic", or
     "autoregressive": a recurrence fitted to the last steps, which follows the spring's vibration;
     not the default: starting where the vibration would go on, the damped scheme gains energy,
@@ -205,6 +210,7 @@ class NewtonOptions:
     predictor: str = "quadratic"
     factorization_cost: float = 10.0
     single_precision_solves: bool = True
+    refresh_ahead: float = 1.0
 
     def __post_init__(self):
         if self.predictor not in PREDICTORS:
@@ -213,6 +219,8 @@ class NewtonOptions:
             raise ValueError(f"max_iter = {self.max_iter!r} is out of range: must be an integer >= 1")
         if not (isinstance(self.anderson, int) and self.anderson >= 0):
             raise ValueError(f"anderson = {self.anderson!r} is out of range: must be an integer >= 0")
+        if not (np.isfinite(self.refresh_ahead) and self.refresh_ahead >= 0):
+            raise ValueError(f"refresh_ahead = {self.refresh_ahead!r} is out of range: must be >= 0")
 
 
 @dataclass
@@ -287,6 +295,7 @@ class GeneralizedAlpha:
         self.row_scale = np.where(lengths, 1.0, 1.0 / scales.length) / scales.force
         self._coord_scale = np.where(lengths, 1.0, scales.length)
         self._corotate = isinstance(system, Corotating)
+        self._stress_q = "stress_q" in inspect.signature(system.iteration_matrix).parameters
         self._sizes: dict[float, _StepSize] = {}
         self._converged = self._iterations = self._factorizations = 0
 
@@ -380,7 +389,7 @@ class GeneralizedAlpha:
                 if retry or k.factored_q is None:
                     self._factorize_at(k, s, t, np.concatenate((s.udot, s.la)), double=retry)
                 elif self._worth_refreshing(k):
-                    self._factorize_at(k, s, t, self._predict(k, s))
+                    self._factorize_at(k, s, t, self._predict(k, s), ahead=self._refresh_ahead(k))
                 result, fr, gr = self._iterate(k, s, t, fresh=retry, full=retry)
             except StepFailed:
                 if retry or not final:
@@ -410,12 +419,23 @@ class GeneralizedAlpha:
         k = self._size(self.dt if h is None else h)
         return self.system.iteration_matrix(t, q, u, udot, la, 1.0, k.beta_p, k.gamma_p)
 
-    def _factorize_at(self, k: _StepSize, s: State, t: float, x: np.ndarray, double: bool = False) -> None:
+    def _factorize_at(self, k: _StepSize, s: State, t: float, x: np.ndarray, double: bool = False,
+                      ahead: float = 0.0) -> None:
         """Refresh the factorization of step size ``k`` at the iterate x = (v', la) of the step from
-        ``s`` to ``t`` (in float64 if ``double``)."""
+        ``s`` to ``t`` (in float64 if ``double``) - or, ``ahead`` > 0, at the configuration ``ahead``
+        steps past t, q(t_s + H) ~ q_s + H u_s + H^2/2 v'_s, with the stresses of ``s`` (the
+        extrapolation's strain errors would dwarf the stresses; :meth:`Part.iteration_terms`)."""
         nq = self.system.nq
-        _, q, u = self._kinematics(k, s, x[:nq])
-        J = self.iteration_matrix(t, q, u, x[:nq], x[nq:], k.h)
+        udot, la = x[:nq], x[nq:]
+        if ahead > 0:
+            H = (1 + ahead) * k.h
+            q = s.q + H * s.u + (0.5 * H * H) * s.udot
+            u = s.u + H * s.udot
+            J = self.system.iteration_matrix(t + ahead * k.h, q, u, udot, la, 1.0, k.beta_p, k.gamma_p,
+                                             stress_q=s.q)
+        else:
+            _, q, u = self._kinematics(k, s, udot)
+            J = self.iteration_matrix(t, q, u, udot, la, k.h)
         self._factorizations += 1
         k.factored_at = self._converged - self.control.rejected
         try:
@@ -435,6 +455,14 @@ class GeneralizedAlpha:
         cost = self.newton.factorization_cost
         age = self._converged - self.control.rejected - k.factored_at
         return bool(cost) and (k.last_iterations - 2) * age >= 2 * cost
+
+    def _refresh_ahead(self, k: _StepSize) -> float:
+        """How many steps past this one a start-of-step refresh is made for (NewtonOptions.refresh_ahead:
+        at most half the steps the old matrix served, the expected use of the new one; 0 without
+        ``stress_q``)."""
+        if not self._stress_q:
+            return 0.0
+        return min(self.newton.refresh_ahead, 0.5 * (self._converged - self.control.rejected - k.factored_at))
 
     def _solve(self, k: _StepSize, q, rhs, P=None):
         """Newton increment with the kept factorization, turned to the current configuration when the
