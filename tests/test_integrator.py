@@ -213,3 +213,10 @@ def test_error_control_splits_steps_and_returns_to_the_nominal_step():
 def test_bad_error_tolerance():
     with pytest.raises(ValueError, match="error_tolerance"):
         halving_control(0.0)
+
+
+def test_bad_newton_options_are_named():
+    with pytest.raises(ValueError, match=r"refresh_ahead = -1 is out of range: must be >= 0"):
+        NewtonOptions(refresh_ahead=-1)
+    with pytest.raises(ValueError, match=r"anderson = -1 is out of range"):
+        NewtonOptions(anderson=-1)
