@@ -99,11 +99,11 @@ def test_one_pass_terms_are_the_default_terms():
 
 
 def test_stress_q_takes_the_stresses_of_that_configuration():
-    # The strains (Gamma = r'.d_i, K_i = (d_k.d_j' - d_j.d_k')/2, eq. (1)) are bilinear in q, so the
-    # stiffness is a material term of q alone plus a geometric term linear in the stresses. With the
-    # stresses of the stress-free reference q0 only the material term is left: that of a beam whose
-    # reference is q itself, at q (q's centreline is q0's: the beams share the reference lengths J of
-    # eq. (1); the directors differ). And stress_q = q changes nothing.
+    # The strains under eq. (2) (Gamma_i = r'.d_i / J, K_i = (d_k.d_j' - d_j.d_k') / 2J) are bilinear
+    # in q, so the stiffness is a material term of q alone plus a geometric term linear in the
+    # stresses n_i, m_i. With the stresses of the stress-free reference q0 only the material term is
+    # left: that of a beam whose reference is q itself, at q (q's centreline is q0's, so the beams
+    # share the reference lengths J; the directors differ). And stress_q = q changes nothing.
     s, bob = small_system()
     beam = s.parts[0]
     q, u, a, la = random_state(s, bob)
