@@ -453,8 +453,11 @@ class GeneralizedAlpha:
         now, after serving ``age`` steps. For an extra cost growing linearly with age the cost per step
         is least for a refresh once extra * age reaches twice the factorization's cost."""
         cost = self.newton.factorization_cost
-        age = self._converged - self.control.rejected - k.factored_at
-        return bool(cost) and (k.last_iterations - 2) * age >= 2 * cost
+        return bool(cost) and (k.last_iterations - 2) * self._matrix_age(k) >= 2 * cost
+
+    def _matrix_age(self, k: _StepSize) -> int:
+        """The accepted steps since step size k's kept matrix was made."""
+        return self._converged - self.control.rejected - k.factored_at
 
     def _refresh_ahead(self, k: _StepSize) -> float:
         """How many steps past this one a start-of-step refresh is made for (NewtonOptions.refresh_ahead:
@@ -462,7 +465,7 @@ class GeneralizedAlpha:
         ``stress_q``)."""
         if not self._stress_q:
             return 0.0
-        return min(self.newton.refresh_ahead, 0.5 * (self._converged - self.control.rejected - k.factored_at))
+        return min(self.newton.refresh_ahead, 0.5 * self._matrix_age(k))
 
     def _solve(self, k: _StepSize, q, rhs, P=None):
         """Newton increment with the kept factorization, turned to the current configuration when the
