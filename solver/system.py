@@ -20,15 +20,20 @@ from .parts.base import Part
 
 @nb.njit(cache=True, nogil=True)
 def _rotate_triples(x, triples, R, transpose):
+    """y = x with each index triple's entries turned by its R (by R^T if ``transpose``)."""
     y = x.copy()
     for k in range(triples.shape[0]):
         i0, i1, i2 = triples[k, 0], triples[k, 1], triples[k, 2]
         v0, v1, v2 = x[i0], x[i1], x[i2]
-        for a, i in ((0, i0), (1, i1), (2, i2)):
-            if transpose:
-                y[i] = R[k, 0, a] * v0 + R[k, 1, a] * v1 + R[k, 2, a] * v2
-            else:
-                y[i] = R[k, a, 0] * v0 + R[k, a, 1] * v1 + R[k, a, 2] * v2
+        Rk = R[k]
+        if transpose:
+            y[i0] = Rk[0, 0] * v0 + Rk[1, 0] * v1 + Rk[2, 0] * v2
+            y[i1] = Rk[0, 1] * v0 + Rk[1, 1] * v1 + Rk[2, 1] * v2
+            y[i2] = Rk[0, 2] * v0 + Rk[1, 2] * v1 + Rk[2, 2] * v2
+        else:
+            y[i0] = Rk[0, 0] * v0 + Rk[0, 1] * v1 + Rk[0, 2] * v2
+            y[i1] = Rk[1, 0] * v0 + Rk[1, 1] * v1 + Rk[1, 2] * v2
+            y[i2] = Rk[2, 0] * v0 + Rk[2, 1] * v1 + Rk[2, 2] * v2
     return y
 
 
