@@ -498,14 +498,16 @@ def compact_ortho_pattern(ne: int, nn: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @nb.njit(cache=True, nogil=True)
-def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me, cM, cK, band, Ge):
-    """One pass for the beam's share of the Newton matrix, into ``band`` (nodes, 2p+1, 12, 12) and
+def iteration_blocks(q, qs, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me, cM, cK, band, Ge):
+    """One pass for the beam's share of the Newton matrix at q, into ``band`` (nodes, 2p+1, 12, 12) and
     ``Ge`` (ne, p+1, p+1, 27) (overwritten): the sum over elements of the element blocks
     ``Ae[e] = cM Me[e] + cK (Ke[e] - Ko[e])``, as control-point blocks ``band[A, B - A + p]`` (each
     matrix entry once: a third of the element blocks' entries at p = 3), and the constraint Jacobian
     blocks' nonzeros (g_ij reads d_i and d_j only; layout :func:`compact_ortho_pattern`).
 
-    Ke = d^2 E/dq^2 as :func:`stiffness` (eq. (2)), Ko = d(W la)/dq as :func:`ortho_forces_jacobian`
+    Ke = d^2 E/dq^2 as :func:`stiffness` (eq. (2)), its second-order terms with the stress resultants
+    n_i, m_i of the strains at ``qs`` (q itself for the exact matrix; the stresses of another
+    configuration for a matrix at a predicted q), Ko = d(W la)/dq as :func:`ortho_forces_jacobian`
     and Ge as :func:`ortho_jacobian` (eq. (4), at the first ``n_ortho`` points of the table: the full
     Gauss rule), Me the constant mass blocks (eq. (3)). The strain gradient row of strain s reads two
     fields only (Gamma_i: r and d_i; K_i: d_j and d_k), 6(p+1) of the element's coordinates, the same
@@ -519,6 +521,8 @@ def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me,
     rp = np.zeros(3)
     d = np.zeros((3, 3))
     dp = np.zeros((3, 3))
+    stressed = qs is not q                  # the stresses of another configuration
+    rps, ds, dps = (np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3))) if stressed else (rp, d, dp)
     # the coordinates strain s reads, ascending: per node the lower field's 3, then the higher's
     gi = np.zeros((6, ns), dtype=np.int64)
     for s in range(6):
@@ -554,6 +558,8 @@ def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me,
             Ng, dNg = N[e, g], dN[e, g]
             Jg = J[e, g]
             _fill_point_fields(q, dofs, Ng, dNg, nn, rp, d, dp)
+            if stressed:
+                _fill_point_fields(qs, dofs, Ng, dNg, nn, rps, ds, dps)
             iJ = 1.0 / Jg
             for i in range(3):
                 j, k = _CYC[i, 1], _CYC[i, 2]
@@ -569,7 +575,7 @@ def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me,
                         gm = cs * gv[p]
                         for r in range(ns):
                             Si[p, r] += gm * gv[r]
-                    G = (rp[0] * d[i, 0] + rp[1] * d[i, 1] + rp[2] * d[i, 2]) * iJ
+                    G = (rps[0] * ds[i, 0] + rps[1] * ds[i, 1] + rps[2] * ds[i, 2]) * iJ
                     cg = cK * wg * kG[e, g, i] * (G - Gam0[e, g, i])       # J * (1/J)
                     for a in range(nn):
                         for b in range(nn):
@@ -592,7 +598,7 @@ def iteration_blocks(q, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho, Me,
                             Si[p, r] += gm * gv[r]
                     sk = 0.0
                     for x in range(3):
-                        sk += d[k, x] * dp[j, x] - d[j, x] * dp[k, x]
+                        sk += ds[k, x] * dps[j, x] - ds[j, x] * dps[k, x]
                     ck = cK * 0.5 * wg * kK[e, g, i] * (0.5 * sk * iJ - Kap0[e, g, i])   # J * (1/(2J))
                     for a in range(nn):
                         for b in range(nn):

@@ -240,8 +240,8 @@ class DirectorBeam(Part):
         the single term ``cM M + cK (K - d(W la)/dq)`` as control-point blocks and g_q's nonzeros
         (without the structural zeros of g_q's element blocks: g never reads r), in buffers the next
         call overwrites (the beam's h_u and f_load_q vanish, its Mu_q too: M is constant). With
-        ``stress_q`` the second-order terms of K take the strains Gamma - Gamma_0, K - K_0 of that
-        configuration (eq. (2): the stress resultants), the rest q's."""
+        ``stress_q`` the second-order terms of K take the stress resultants of that configuration's
+        strains (eq. (2)), the rest q's."""
         if self._iter_buffers is None:
             ne, nd = self.eldof.shape
             p = self.mesh.degree
@@ -262,13 +262,8 @@ class DirectorBeam(Part):
                                    np.ascontiguousarray(self.eldof[e, c]).ravel())
         band, Ge = self._iter_buffers
         q = np.ascontiguousarray(q)
-        rule = self._energy_rule
-        if stress_q is not None:             # reference strains shifted by q's strains less stress_q's
-            N, dN, w, J, Gam0, Kap0, kG, kK = rule
-            Gq, Kq = kern.strains(q, self.eldof, N, dN, J)
-            Gs, Ks = kern.strains(np.ascontiguousarray(stress_q), self.eldof, N, dN, J)
-            rule = (N, dN, w, J, Gam0 + (Gq - Gs), Kap0 + (Kq - Ks), kG, kK)
-        kern.iteration_blocks(q, np.ascontiguousarray(la), self.eldof, *rule,
+        qs = q if stress_q is None else np.ascontiguousarray(stress_q, dtype=np.float64)
+        kern.iteration_blocks(q, qs, np.ascontiguousarray(la), self.eldof, *self._energy_rule,
                               self._n_ortho, self.mass_matrix_elements, float(cM), float(cK), band, Ge)
         return [(*self._pat_band, band.reshape(-1), 1.0)], (*self._pat_g_compact, Ge.reshape(-1))
 
