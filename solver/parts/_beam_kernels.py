@@ -512,39 +512,34 @@ def iteration_blocks(q, qs, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho,
     Gauss rule), Me the constant mass blocks (eq. (3)). The strain gradient row of strain s reads two
     fields only (Gamma_i: r and d_i; K_i: d_j and d_k), 6(p+1) of the element's coordinates, the same
     ones at every point: its outer products are summed over the element's points in that compact
-    (dense) space and added into Ae once per element. The second-order terms and Ko are likewise summed
-    as node-pair tables first. Ae is symmetric: its upper triangle is summed, then mirrored.
+    (dense) space and added into the control-point blocks once per element, each entry where it lies
+    (Ae itself is never formed). The second-order terms and Ko are likewise summed as node-pair tables
+    first.
     """
     ne, ng, nn = N.shape
-    nd = 12 * nn
     ns = 6 * nn                      # coordinates a strain gradient row reads
     rp = np.zeros(3)
     d = np.zeros((3, 3))
     dp = np.zeros((3, 3))
     stressed = qs is not q                  # the stresses of another configuration
     rps, ds, dps = (np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3))) if stressed else (rp, d, dp)
-    # the coordinates strain s reads, ascending: per node the lower field's 3, then the higher's
-    gi = np.zeros((6, ns), dtype=np.int64)
+    # the fields strain s reads, as offsets in a control point's 12 coordinates: the lower, the higher
+    fld = np.zeros((6, 2), dtype=np.int64)
     for s in range(6):
         if s < 3:
             lo, hi = 0, 1 + s
         else:
             j, k = _CYC[s - 3, 1], _CYC[s - 3, 2]
             lo, hi = 1 + min(j, k), 1 + max(j, k)
-        for a in range(nn):
-            for x in range(3):
-                gi[s, 6 * a + x] = 12 * a + 3 * lo + x
-                gi[s, 6 * a + 3 + x] = 12 * a + 3 * hi + x
+        fld[s, 0], fld[s, 1] = 3 * lo, 3 * hi
     gv = np.zeros(ns)
     S1 = np.zeros((6, ns, ns))       # sum over points of c_s G_s G_s^T, compact
     SG = np.zeros((3, nn, nn))       # sum of cg dN_a N_b (Gamma_i: r_a, d_i b)
     SK = np.zeros((3, nn, nn))       # sum of ck N_a dN_b (K_i: +(d_k a, d_j b), -(d_j a, d_k b))
     SL = np.zeros((nn, nn, 3, 3))    # sum of w N_b N_c Lambda_ij
     L = np.zeros((3, 3))
-    A = np.zeros((nd, nd))
     band[:, :, :, :] = 0.0
     for e in range(ne):
-        A[:, :] = 0.0
         Ge[e] = 0.0
         S1[:, :, :] = 0.0
         SG[:, :, :] = 0.0
@@ -632,68 +627,45 @@ def iteration_blocks(q, qs, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho,
                         for i in range(3):
                             for j in range(3):
                                 SL[a, b, i, j] += c * L[i, j]
-        # into the upper triangle of A: the compact first-order sums (gi ascending: r >= p is m <= n)
-        for s in range(6):
-            Ss = S1[s]
-            for p in range(ns):
-                m = gi[s, p]
-                for r in range(p, ns):
-                    A[m, gi[s, r]] += Ss[p, r]
-        # second-order terms, each coordinate pair once
-        for i in range(3):
-            j, k = _CYC[i, 1], _CYC[i, 2]
-            for a in range(nn):
-                for b in range(nn):
-                    vg = SG[i, a, b]
-                    vk = SK[i, a, b]
-                    for x in range(3):
-                        m, n = 12 * a + x, 12 * b + 3 + 3 * i + x
-                        if m < n:
-                            A[m, n] += vg
-                        else:
-                            A[n, m] += vg
-                        m, n = 12 * a + 3 + 3 * k + x, 12 * b + 3 + 3 * j + x
-                        if m < n:
-                            A[m, n] += vk
-                        else:
-                            A[n, m] += vk
-                        m, n = 12 * a + 3 + 3 * j + x, 12 * b + 3 + 3 * k + x
-                        if m < n:
-                            A[m, n] -= vk
-                        else:
-                            A[n, m] -= vk
-        # -cK Ko and cM Me (r, d2, d3 blocks only: no d1 inertia, docs/model.md#inertia-of-the-wire)
-        for b in range(nn):
-            for c in range(b, nn):
-                for i in range(3):
-                    for j in range(0 if c > b else i, 3):
-                        lij = cK * SL[b, c, i, j]
-                        for x in range(3):
-                            A[12 * b + 3 + 3 * i + x, 12 * c + 3 + 3 * j + x] -= lij
-                for f in range(4):
-                    if f != 1:
-                        for x in range(3):
-                            m, n = 12 * b + 3 * f + x, 12 * c + 3 * f + x
-                            A[m, n] += cM * Me[e, m, n]
-        # into the control-point blocks, the lower triangle read from the upper one (A[m, n] = A[n, m])
+        # into the control-point blocks, each entry of the (symmetric) element matrix where it lies:
+        # the compact first-order sums, strain by strain and node pair by node pair
         for a in range(nn):
             na = dofs[12 * a] // 12
             for b in range(nn):
                 blk = band[na, dofs[12 * b] // 12 - na + nn - 1]
-                if a < b:
-                    for x in range(12):
-                        Ax, bx = A[12 * a + x, 12 * b:12 * b + 12], blk[x]
-                        for y in range(12):
-                            bx[y] += Ax[y]
-                elif a > b:
-                    for y in range(12):
-                        Ay = A[12 * b + y, 12 * a:12 * a + 12]
-                        for x in range(12):
-                            blk[x, y] += Ay[x]
-                else:
-                    for x in range(12):
-                        for y in range(12):
-                            blk[x, y] += A[12 * a + min(x, y), 12 * a + max(x, y)]
+                for s in range(6):
+                    Ss = S1[s]
+                    for h in range(2):
+                        fr = fld[s, h]
+                        for h2 in range(2):
+                            fc = fld[s, h2]
+                            for x in range(3):
+                                Sx = Ss[6 * a + 3 * h + x, 6 * b + 3 * h2:6 * b + 3 * h2 + 3]
+                                bx = blk[fr + x, fc:fc + 3]
+                                for y in range(3):
+                                    bx[y] += Sx[y]
+                # second-order terms: (r_a, d_i b) of Gamma_i, (d_k a, d_j b) and -(d_j a, d_k b) of K_i
+                for i in range(3):
+                    j, k = _CYC[i, 1], _CYC[i, 2]
+                    vg = SG[i, a, b]
+                    vk = SK[i, a, b]
+                    vkt = SK[i, b, a]
+                    for x in range(3):
+                        blk[x, 3 + 3 * i + x] += vg
+                        blk[3 + 3 * i + x, x] += SG[i, b, a]
+                        blk[3 + 3 * k + x, 3 + 3 * j + x] += vk - vkt
+                        blk[3 + 3 * j + x, 3 + 3 * k + x] += vkt - vk
+                # -cK Ko (d_i a, d_j b) and cM Me (r, d2, d3 blocks only: no d1 inertia,
+                # docs/model.md#inertia-of-the-wire)
+                for i in range(3):
+                    for j in range(3):
+                        lij = cK * SL[a, b, i, j]
+                        for x in range(3):
+                            blk[3 + 3 * i + x, 3 + 3 * j + x] -= lij
+                for f in range(4):
+                    if f != 1:
+                        for x in range(3):
+                            blk[3 * f + x, 3 * f + x] += cM * Me[e, 12 * a + 3 * f + x, 12 * b + 3 * f + x]
 
 
 
