@@ -644,7 +644,8 @@ def iteration_blocks(q, qs, la, eldof, N, dN, w, J, Gam0, Kap0, kG, kK, n_ortho,
                                 bx = blk[fr + x, fc:fc + 3]
                                 for y in range(3):
                                     bx[y] += Sx[y]
-                # second-order terms: (r_a, d_i b) of Gamma_i, (d_k a, d_j b) and -(d_j a, d_k b) of K_i
+                # second-order terms: (r_a, d_i b) of Gamma_i, +(d_k a, d_j b) and -(d_j a, d_k b) of K_i,
+                # each with the transposed entries of the node pair (b, a)
                 for i in range(3):
                     j, k = _CYC[i, 1], _CYC[i, 2]
                     vg = SG[i, a, b]
