@@ -188,22 +188,22 @@ def test_grid_writes_rows_and_resumes(tmp_path):
 
 @pytest.mark.slow
 def test_a_failed_run_is_recorded_and_the_rest_complete(tmp_path):
-    # undamped (rho_inf 1) from the paper's release at a 0.1 s step, the spring's highest modes blow up
-    # within 0.2 s (scaled residual ~1e8); damped (0.5), the same run gets through its first half second
-    # (beyond that, near 1 s, its convergence depends on the host's rounding: it failed at 0.95 s on one)
+    # from the paper's release at a 0.2 s step: undamped (rho_inf 1) the spring's highest modes blow up in
+    # the first step (no substep converges beyond 0.06 s); damped (0.5) the same run gets through 0.4 s
+    # (it fails near 0.54 s). At 0.1 s the undamped run's failure moved with rounding (0.36-0.77 s).
     out = tmp_path / "study"
-    res = study(out, "--start", "unloaded", "--dt", "0.1", "--t-end", "0.5", "--rho-inf", "0.5,1", "--workers", "2")
+    args = ("--start", "unloaded", "--dt", "0.2", "--t-end", "0.4", "--rho-inf", "0.5,1", "--workers", "2")
+    res = study(out, *args)
     assert res.returncode == 0, res.stderr
     got = {r["rho_inf"]: r for r in rows(out)}
     assert set(got) == {0.5, 1.0}
-    assert got[0.5]["error"] is None and got[0.5]["t_reached_s"] == pytest.approx(0.5)
+    assert got[0.5]["error"] is None and got[0.5]["t_reached_s"] == pytest.approx(0.4)
     bad = got[1.0]
     assert bad["error"].startswith("StepFailed: time step failed at t =")
-    assert bad["t_reached_s"] < 0.5 and bad["exchange_fraction"] is None and bad["wall_s"] > 0
+    assert bad["t_reached_s"] < 0.4 and bad["exchange_fraction"] is None and bad["wall_s"] > 0
     assert "1 failed" in res.stderr
     # the failed run counts as done; --retry-failed runs it again
-    assert "nothing to run" in study(out, "--start", "unloaded", "--dt", "0.1", "--t-end", "0.5", "--rho-inf", "0.5,1",
-                                     "--workers", "2").stderr
+    assert "nothing to run" in study(out, *args).stderr
 
 
 @pytest.mark.slow
