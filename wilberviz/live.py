@@ -23,6 +23,8 @@ wilberviz.live.LiveError: displacement = 500 mm is out of range: must lie in [-6
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import math
 import threading
 import time
@@ -558,6 +560,27 @@ class Worker(threading.Thread):
         return (self.t_computed - self._t_resumed) / self.compute_seconds if self.compute_seconds > 0 else 0.0
 
 
+def _libc_trim():
+    """glibc's ``malloc_trim`` (None elsewhere)."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):
+        return None
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return trim
+
+
+_TRIM = _libc_trim()
+
+
+def release_freed_memory() -> None:
+    """Hand the free pages of glibc's allocator back to the system (under 1 ms), which it otherwise
+    keeps after a finished run's arrays are freed (docs/performance.md, "Memory of an app session")."""
+    if _TRIM is not None:
+        _TRIM(0)
+
+
 class LiveSession:
     """The one pendulum every viewer sees: the current worker, the playback clock and restarts.
     ``cache``: a :class:`~wilberviz.runcache.RunCache` (None: every run is computed)."""
@@ -659,7 +682,10 @@ class LiveSession:
                 frames = tl.frames_between(self._last_t, self.t)
             if frames:
                 self._last_t = frames[-1].t
-            self._retired = [r for r in self._retired if r.is_alive()]     # (their timelines freed)
+            alive = [r for r in self._retired if r.is_alive()]
+            if len(alive) < len(self._retired):
+                self._retired = alive          # their timelines freed, and handed back to the system
+                release_freed_memory()
             t = self.t
         w.consumer(t)
         return gen, frames
