@@ -576,7 +576,8 @@ _TRIM = _libc_trim()
 
 def release_freed_memory() -> None:
     """Hand the free pages of glibc's allocator back to the system (under 1 ms), which it otherwise
-    keeps after a finished run's arrays are freed (docs/performance.md, "Memory of an app session")."""
+    keeps after a finished run's arrays are freed (docs/performance.md, "Memory of an app session: the
+    allocator's free pages handed back")."""
     if _TRIM is not None:
         _TRIM(0)
 
