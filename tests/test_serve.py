@@ -817,7 +817,7 @@ def test_restarts_share_two_malloc_arenas_so_the_memory_stays_flat():
         m = re.search(r"arenas (\d+)", out)
         assert m, out + err
         counts[mode] = int(m.group(1))
-    from wilberviz.serve import MALLOC_ARENAS
+    from wilberviz.allocator import MALLOC_ARENAS
     assert counts["limited"] <= MALLOC_ARENAS, counts
     assert counts["unlimited"] > MALLOC_ARENAS, f"the control made no more arenas: the test cannot fail ({counts})"
 

@@ -23,8 +23,6 @@ wilberviz.live.LiveError: displacement = 500 mm is out of range: must lie in [-6
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import math
 import threading
 import time
@@ -43,6 +41,8 @@ from wilberviz.solver.solvers.statics import ConvergenceError
 from wilberviz.solver.studies.clearance import coil_clearance
 from wilberviz.solver.studies.lumped import LumpedModel, identify
 from wilberviz.solver.studies.simulation import Frame, Run, RunSettings, SimulationError, pulled_down
+
+from .allocator import trim_malloc
 
 LIVE_DT = 2.5e-3           # [s] see benchmarks/live.py: the bob's path stays within 1 mm of dt 5e-4
 DISPLACEMENT_RANGE = (-0.06, 0.12)     # [m] pulled down (+) or pushed up (-) from the equilibrium
@@ -560,28 +560,6 @@ class Worker(threading.Thread):
         return (self.t_computed - self._t_resumed) / self.compute_seconds if self.compute_seconds > 0 else 0.0
 
 
-def _libc_trim():
-    """glibc's ``malloc_trim`` (None elsewhere)."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        trim = libc.malloc_trim
-    except (OSError, AttributeError):
-        return None
-    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
-    return trim
-
-
-_TRIM = _libc_trim()
-
-
-def release_freed_memory() -> None:
-    """Hand the free pages of glibc's allocator back to the system (under 1 ms), which it otherwise
-    keeps after a finished run's arrays are freed (docs/performance.md, "Memory of an app session: the
-    allocator's free pages handed back")."""
-    if _TRIM is not None:
-        _TRIM(0)
-
-
 class LiveSession:
     """The one pendulum every viewer sees: the current worker, the playback clock and restarts.
     ``cache``: a :class:`~wilberviz.runcache.RunCache` (None: every run is computed)."""
@@ -686,7 +664,7 @@ class LiveSession:
             alive = [r for r in self._retired if r.is_alive()]
             if len(alive) < len(self._retired):
                 self._retired = alive          # their timelines freed, and handed back to the system
-                release_freed_memory()
+                trim_malloc()
             t = self.t
         w.consumer(t)
         return gen, frames

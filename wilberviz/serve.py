@@ -29,8 +29,6 @@ run's first frame, so that it takes neither the worker's statics lock nor its CP
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import math
 import socket
 import threading
@@ -47,6 +45,7 @@ from wilberviz.solver.studies.lumped import LumpedModel
 from wilberviz.solver.studies.simulation import Frame
 from wilberviz.solver.studies.tune import mode_start
 
+from .allocator import limit_malloc_arenas, trim_malloc
 from .controls import Controls
 from .live import DISPLACEMENT_RANGE, TWIST_RANGE, LiveError, LiveSession, LiveSettings, Statics
 from .player import Player
@@ -85,40 +84,7 @@ def check_port(host: str, port: int) -> None:
         s.close()
 
 
-MALLOC_ARENAS = 2            # glibc's malloc arenas at most (see limit_malloc_arenas)
 TRIM_PERIOD = 60.0           # [s] freed heap memory is handed back to the system this often
-
-
-def _libc():
-    try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-    except OSError:
-        return None
-
-
-def limit_malloc_arenas(n: int = MALLOC_ARENAS) -> bool:
-    """At most ``n`` glibc malloc arenas for the threads started from now on; True if glibc took it.
-
-    glibc gives a new thread an arena of its own (up to eight per core) and keeps in it what is freed
-    there. Each restart starts a worker thread that fills its timeline with frames, later freed from
-    other threads: arena after arena filled to the size of a run and stayed so (RSS rose by ~75 MB in 6
-    minutes of restarts here, with the Python objects traced by tracemalloc flat at 113 MB). Two arenas
-    are shared by all threads, so a run reuses what the one before it freed."""
-    libc = _libc()
-    try:
-        return libc is not None and libc.mallopt(-8, n) == 1      # M_ARENA_MAX
-    except AttributeError:                 # not glibc
-        return False
-
-
-def trim_malloc() -> None:
-    """Hand the heap's free pages back to the system (glibc's malloc_trim; nothing elsewhere)."""
-    libc = _libc()
-    try:
-        if libc is not None:
-            libc.malloc_trim(0)
-    except AttributeError:
-        pass
 
 
 def shown_host(host: str) -> str:
