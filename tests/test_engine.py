@@ -46,7 +46,19 @@ def test_batched_search_finds_a_peak_between_its_points(peak, points):
 
 def test_batched_search_at_the_window_edge_stays_inside():
     x, _ = batched_maximum(lambda xs: list(xs), 0.0, 1.0, 4, 0.05)          # largest at the upper end
-    assert 1.0 - 0.05 <= x <= 1.0
+    assert 1.0 - 0.05 / 4 <= x <= 1.0          # an end is found to a quarter of the spacing
+
+
+def test_batched_search_stops_after_one_round_with_its_peak_inside():
+    # tune's case: one round of points at most the spacing apart whose best lies between two others
+    batches = []
+
+    def f(xs):
+        batches.append(len(xs))
+        return lorentzian(0.45, 0.3)(xs)
+
+    x, _ = batched_maximum(f, 0.0, 1.0, 4, 0.25)
+    assert batches == [4] and abs(x - 0.45) < 0.2 * (0.2 / 0.3) ** 2          # O(h (h / w)^2), as above
 
 
 def test_a_step_failure_pickles_whole():

@@ -19,6 +19,7 @@ import importlib.metadata
 import logging
 import os
 import signal
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
@@ -101,7 +102,12 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
         n = workers or os.cpu_count() or 1
         one = "1"
         with dask.config.set({"distributed.scheduler.allowed-failures": 1,     # a dead worker's task: one retry
-                              "distributed.admin.system-monitor.gil.enabled": False}):
+                              "distributed.admin.system-monitor.gil.enabled": False,
+                              # dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536: glibc then
+                              # hands back and faults in again the step's temporaries, 130 000 page faults
+                              # and 0.4 s of system time in a 5 s tune run (against 5 000); glibc's own
+                              # adaptive threshold instead (a user's variable of that name still wins)
+                              "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
             try:
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                        dashboard_address=dashboard_address if has_dashboard() else None,
@@ -125,10 +131,20 @@ def dask_setup(worker) -> None:
     """The local cluster's workers preload this module, and dask calls this as each starts: Ctrl-C
     in a terminal reaches the whole process group, and the command's own process handles it (cancels
     what is left, shuts the cluster down), so the workers ignore it rather than die printing
-    tracebacks."""
+    tracebacks. A thread imports the solver meanwhile (1.4 s of numpy, scipy and numba modules that
+    the first task would otherwise wait for, while the command's process is still preparing it)."""
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:                      # not the worker's main thread: leave it
+        pass
+    threading.Thread(target=_import_solver, name="wilberviz-import", daemon=True).start()
+
+
+def _import_solver() -> None:
+    try:
+        import wilberviz.solver.studies.simulation  # noqa: F401
+        import wilberviz.solver.studies.tune  # noqa: F401
+    except Exception:                       # the task that needs them reports it
         pass
 
 

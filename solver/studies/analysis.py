@@ -19,16 +19,49 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.signal import find_peaks, hilbert
+
+# scipy.signal (find_peaks, hilbert) is imported where used: it takes 0.7-1.4 s to import, which every
+# process that only tunes or steps (tune's workers) would pay
 
 
 def envelope(t: np.ndarray, x: np.ndarray, carrier_period: float) -> np.ndarray:
     """|analytic signal| of x - mean(x), smoothed by a moving average over one carrier period."""
+    from scipy.signal import hilbert
+
     y = np.abs(hilbert(x - x.mean()))
-    dt = t[1] - t[0]
-    n = max(1, int(round(carrier_period / dt)))
-    kernel = np.ones(n) / n
-    return np.convolve(np.pad(y, (n, n), mode="edge"), kernel, mode="same")[n:-n]
+    return moving_average(y, max(1, int(round(carrier_period / (t[1] - t[0])))))
+
+
+def moving_average(y: np.ndarray, n: int) -> np.ndarray:
+    """``y`` averaged over ``n`` samples around each, the ends continued by their values.
+
+    >>> moving_average(np.array([0.0, 0.0, 3.0, 0.0, 0.0]), 3)
+    array([0., 1., 1., 1., 0.])
+    """
+    return np.convolve(np.pad(y, (n, n), mode="edge"), np.ones(n) / n, mode="same")[n:-n]
+
+
+def first_peak(y: np.ndarray, prominence: float) -> int | None:
+    """The index of the first maximum of ``y`` that stands out by ``prominence`` or more, or None:
+    scipy.signal.find_peaks' first peak with that prominence (the peak's height above the higher of
+    the lowest values on its two sides before a higher value or the end; a flat top counts at its
+    middle), without importing scipy.signal.
+
+    >>> first_peak(np.array([0.0, 1.0, 0.8, 3.0, 3.0, 3.0, 0.0]), 0.5)
+    4
+    """
+    y = np.asarray(y, dtype=float)
+    nz = np.flatnonzero(np.diff(y))                      # steps up or down, flat runs skipped
+    up = np.diff(y)[nz] > 0
+    for k in np.flatnonzero(up[:-1] & ~up[1:]):          # a rise followed by a fall: a top
+        p = (nz[k] + 1 + nz[k + 1]) // 2
+        higher_left = np.flatnonzero(y[:p] > y[p])
+        higher_right = np.flatnonzero(y[p + 1:] > y[p])
+        left = y[(higher_left[-1] + 1 if len(higher_left) else 0):p + 1].min()
+        right = y[p:(p + 1 + higher_right[0] if len(higher_right) else len(y))].min()
+        if y[p] - max(left, right) >= prominence:
+            return int(p)
+    return None
 
 
 def uncoupled_energies(z, theta, k: float, delta: float, kinetic_z, kinetic_theta):
@@ -80,6 +113,8 @@ class BeatSummary:
 
 
 def _extrema(t, env, distance):
+    from scipy.signal import find_peaks
+
     mx, _ = find_peaks(env, distance=distance, prominence=0.05 * np.ptp(env))
     mn, _ = find_peaks(-env, distance=distance, prominence=0.05 * np.ptp(env))
     return list(map(float, t[mx])), list(map(float, t[mn]))

@@ -16,18 +16,18 @@ from dataclasses import dataclass, field
 from functools import partial
 
 import numpy as np
-from scipy.signal import find_peaks
 
 from ..pendulum.bob import eccentricity_for_inertia, mass_properties
 from ..pendulum.model import ALPHA, Pendulum, Z, tuning
 from ..pendulum.params import Parameters
 from ..solvers.statics import StaticState
-from .analysis import twist_share, uncoupled_energies_of_motion
+from .analysis import first_peak, moving_average, twist_share, uncoupled_energies_of_motion
 from .lumped import LumpedModel, identify
 from .parallel import RunMap, serial
-from .simulation import Run, RunSettings, collect
+from .simulation import Run, RunSettings, pulled_down
 
 PAPER_INERTIA_ZZ = 1.247e-4       # [kg m^2] the paper's bob (e = 7.75 mm)
+RELEASE_DISPLACEMENT = 5e-3       # [m] the tuning runs' release below the equilibrium
 
 
 @dataclass
@@ -40,30 +40,51 @@ class ExchangeRun:
 
 
 def exchange_run(params: Parameters, eq: StaticState, e: float, lumped: LumpedModel, t_end: float,
-                 displacement: float = 5e-3, dt: float = 2.5e-3) -> ExchangeRun:
+                 displacement: float = RELEASE_DISPLACEMENT, dt: float = 2.5e-3, until_peak: bool = False,
+                 start_q: np.ndarray | None = None) -> ExchangeRun:
     """Release the FE pendulum with eccentricity ``e`` from the equilibrium pulled down by
     ``displacement`` and measure the energy moved into twisting: the energies of the uncoupled
     oscillators (:func:`.analysis.uncoupled_energies_of_motion` with the lumped model's m, k, delta
     and its I moved to the nuts at ``e``), their ratio at its largest, and the time of that largest
-    (half a beat)."""
+    (half a beat). With ``until_peak`` the run ends once that largest value has passed (at ``t_end``
+    at the latest): what comes after it in a longer run changes neither figure before the beat's end.
+    ``start_q``: the pulled-down configuration where already computed (:func:`.simulation.pulled_down`;
+    it depends on the statics only, not on e). A failed step raises
+    :class:`~wilberviz.solver.solvers.generalized_alpha.StepError`."""
     model = Pendulum(params.with_values(bob={"eccentricity": e}))
-    run = Run(model, RunSettings(t_end=t_end, dt=dt, start="equilibrium", displacement=displacement), equilibrium=eq)
-    traj, err = collect(run)
-    if err is not None:
-        raise err
+    run = Run(model, RunSettings(t_end=t_end, dt=dt, start="equilibrium", displacement=displacement), equilibrium=eq,
+              start_q=start_q)
     qb_eq = model.bob_coordinates(eq.q)
     I_eff = lumped.with_bob_inertia(mass_properties(params.bob).Theta[2, 2], model.mass_properties.Theta[2, 2]).I
-    t = traj.t
-    z = traj.column("z") - qb_eq[Z]
-    a = traj.column("alpha") - qb_eq[ALPHA]
+    n_smooth = max(1, int(round(1.0 / (lumped.frequencies[0] * dt))))       # a carrier period in steps
+    steps, check = run.settings.steps, max(1, n_smooth // 8)
+    path = np.empty((steps + 1, 3))                                        # t, z, alpha of every step
+    s = run.state0
+    for n in range(steps + 1):
+        if n:
+            s = run.integrator.step(s)
+        qb = model.bob_coordinates(s.q)
+        path[n] = s.t, qb[Z] - qb_eq[Z], qb[ALPHA] - qb_eq[ALPHA]
+        if until_peak and n % check == 0 and _share_maximum(path[: n + 1], lumped, I_eff, n_smooth)[1] is not None:
+            path = path[: n + 1]
+            break
+    smooth, peak = _share_maximum(path, lumped, I_eff, n_smooth)
+    beat = None if peak is None else 2 * float(path[peak, 0])      # release at a bounce maximum: first twist max = T/2
+    return ExchangeRun(e, model.mass_properties.Theta[2, 2], float(smooth.max()), beat, float(path[-1, 0]))
+
+
+def _share_maximum(path: np.ndarray, lumped: LumpedModel, I_eff: float, n: int) -> tuple[np.ndarray, int | None]:
+    """The twist share of the motion ``path`` (rows t, z, alpha about the equilibrium), smoothed over
+    ``n`` steps (a carrier period: the split between the two uncoupled energies oscillates with it),
+    and the step of its first maximum standing out by a tenth of its range (None while there is none;
+    the last n steps, which the smoothing sees only in part, are not searched)."""
+    t, z, a = path.T
+    if len(t) < 2:
+        return np.zeros(len(t)), None
     vz, va = np.gradient(z, t), np.gradient(a, t)
     ratio = twist_share(*uncoupled_energies_of_motion(z, vz, a, va, lumped.m, I_eff, lumped.k, lumped.delta))
-    # smooth over a carrier period: the split between the two uncoupled energies oscillates with it
-    n = max(1, int(round(1.0 / (lumped.frequencies[0] * (t[1] - t[0])))))
-    smooth = np.convolve(np.pad(ratio, (n, n), mode="edge"), np.ones(n) / n, mode="same")[n:-n]
-    peaks, _ = find_peaks(smooth[: len(t) - n], prominence=0.1 * np.ptp(smooth))
-    beat = 2 * float(t[peaks[0]]) if len(peaks) else None      # release at a bounce maximum: first twist max = T/2
-    return ExchangeRun(e, model.mass_properties.Theta[2, 2], float(smooth.max()), beat, t_end)
+    smooth = moving_average(ratio, n)
+    return smooth, first_peak(smooth[: len(t) - n], 0.1 * np.ptp(smooth))
 
 
 @dataclass
@@ -118,9 +139,11 @@ def batched_maximum(f_batch: Callable[[list[float]], Sequence[float]], lo: float
     (``f_batch(xs)``: one batch of side-by-side runs; a point evaluated before is not evaluated
     again, which with an odd count is the best point, in the middle), then narrows the bracket to the
     best point's nearest evaluated neighbours (the window's ends where it has none), so a round
-    shrinks it by 2 / (points + 1). Rounds go on until their points lie at most ``spacing`` apart;
-    the answer is the vertex of the parabola through the best point and its neighbours
-    (:func:`vertex`), the best point itself where it is the outermost one evaluated.
+    shrinks it by 2 / (points + 1). Rounds go on until their points lie at most ``spacing`` apart
+    with the best point between two evaluated ones; the answer is then the vertex of the parabola
+    through the three (:func:`vertex`). Where the best point stays the outermost evaluated (the
+    largest value at or beyond the window's end), rounds go on until the points lie a quarter of
+    ``spacing`` apart, and the answer is that point.
 
     >>> x, seen = batched_maximum(lambda xs: [-(x - 0.3) ** 2 for x in xs], 0.0, 1.0, 4, 0.05)
     >>> round(x, 12), len(seen)
@@ -136,7 +159,7 @@ def batched_maximum(f_batch: Callable[[list[float]], Sequence[float]], lo: float
         left = [x for x in seen if x < best]
         right = [x for x in seen if x > best]
         a, b = (max(left) if left else lo), (min(right) if right else hi)
-        if h <= spacing:
+        if h <= spacing and (left and right or h <= spacing / 4):
             break
     if not left or not right:
         return best, seen
@@ -147,13 +170,17 @@ def _near(x: float, seen, tol: float) -> bool:
     return any(abs(x - y) <= tol for y in seen)
 
 
-def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, spacing: float = 2.5e-4,
+def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, spacing: float = 7.5e-4,
               progress: Callable[[str], None] | None = None, run_map: RunMap = serial) -> TuneResult:
     """Find the nut eccentricity of complete exchange (module docstring). ``window`` [m] bounds the
     search on either side of the linear estimate; the search's last runs lie ``spacing`` [m] apart
     or closer (:func:`batched_maximum`). Each round is one batch of ``run_map``: three runs on a
     single worker; on more, a whole number of runs per worker and at least four, an even count, so
-    that no run of a round repeats the best one before it."""
+    that no run of a round repeats the best one before it. With the default window and spacing one
+    round does where its best run lies between two others (on two workers: four runs 0.6 mm apart):
+    the short runs' exchange is a parabola in e to within 3e-5 over the window (fitted to 15 runs of
+    the paper's spring), whose vertex three runs 0.6-0.75 mm apart place within 1 um
+    (docs/performance.md). The two closing runs end after their exchange's first maximum."""
     say = progress or (lambda msg: None)
     model = Pendulum(params)
     p = model.params
@@ -171,9 +198,10 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, spacing:
     say(f"linear estimate e = {e0 * 1e3:.3f} mm; searching [{lo * 1e3:.2f}, {hi * 1e3:.2f}] mm "
         f"with {t_short:.1f} s FE runs, {points} at a time")
     runs: list[ExchangeRun] = []
+    release = partial(exchange_run, p, eq, lumped=lumped, start_q=pulled_down(model, eq, RELEASE_DISPLACEMENT, 0.0))
 
     def batch(es: list[float]) -> list[float]:
-        done = run_map(partial(exchange_run, p, eq, lumped=lumped, t_end=t_short), es)
+        done = run_map(partial(release, t_end=t_short), es)
         for r in done:
             say(f"  e = {r.eccentricity * 1e3:.3f} mm: {100 * r.exchange_fraction:.2f} % of the energy moved "
                 "into twisting")
@@ -181,10 +209,10 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, spacing:
         return [r.exchange_fraction for r in done]
 
     e_best, _ = batched_maximum(batch, lo, hi, points, spacing)
-    # the tuned run over a whole beat: beat period and exchange; and the paper's inertia beside it
+    # the tuned run to its exchange's maximum (half a beat): beat period and exchange; and the paper's
+    # inertia beside it
     e_paper = eccentricity_for_inertia(p.bob, PAPER_INERTIA_ZZ)
-    final, paper = run_map(partial(exchange_run, p, eq, lumped=lumped, t_end=1.2 * lumped.beat_period),
-                           [e_best, e_paper])
+    final, paper = run_map(partial(release, t_end=1.2 * lumped.beat_period, until_peak=True), [e_best, e_paper])
     runs += [final, paper]
     say(f"tuned e = {e_best * 1e3:.3f} mm: {100 * final.exchange_fraction:.2f} %; "
         f"paper inertia (e = {e_paper * 1e3:.2f} mm): {100 * paper.exchange_fraction:.2f} %")
