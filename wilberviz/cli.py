@@ -362,14 +362,13 @@ def tune(
     """Find the nut eccentricity for complete energy exchange (linear estimate, refined by FE runs on
     a dask cluster: by default a local one, a worker per core)."""
     params = build_parameters(config, None, elements)
+    from wilberviz.solver.solvers.generalized_alpha import StepError
+    from wilberviz.solver.solvers.statics import ConvergenceError
+    from wilberviz.solver.studies.tune import tune_nuts
+
     from .engine import engine_map
 
     with engine_map(scheduler, workers) as run_map:
-        # the solver imported once the local cluster's workers are up, beside their own import of it
-        from wilberviz.solver.solvers.generalized_alpha import StepError
-        from wilberviz.solver.solvers.statics import ConvergenceError
-        from wilberviz.solver.studies.tune import tune_nuts
-
         try:
             res = tune_nuts(params, progress=lambda msg: typer.echo(msg, err=True), run_map=run_map)
         except (ConvergenceError, StepError, ValueError) as exc:
