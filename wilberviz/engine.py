@@ -19,7 +19,6 @@ import importlib.metadata
 import logging
 import os
 import signal
-import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
@@ -131,20 +130,10 @@ def dask_setup(worker) -> None:
     """The local cluster's workers preload this module, and dask calls this as each starts: Ctrl-C
     in a terminal reaches the whole process group, and the command's own process handles it (cancels
     what is left, shuts the cluster down), so the workers ignore it rather than die printing
-    tracebacks. A thread imports the solver meanwhile (1.4 s of numpy, scipy and numba modules that
-    the first task would otherwise wait for, while the command's process is still preparing it)."""
+    tracebacks."""
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:                      # not the worker's main thread: leave it
-        pass
-    threading.Thread(target=_import_solver, name="wilberviz-import", daemon=True).start()
-
-
-def _import_solver() -> None:
-    try:
-        import wilberviz.solver.studies.simulation  # noqa: F401
-        import wilberviz.solver.studies.tune  # noqa: F401
-    except Exception:                       # the task that needs them reports it
         pass
 
 
