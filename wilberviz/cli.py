@@ -368,7 +368,7 @@ def tune(
 
     from .engine import engine_map
 
-    with engine_map(scheduler, workers) as run_map:
+    with engine_map(scheduler, workers, dashboard=False) as run_map:      # seconds: no dashboard to watch
         try:
             res = tune_nuts(params, progress=lambda msg: typer.echo(msg, err=True), run_map=run_map)
         except (ConvergenceError, StepError, ValueError) as exc:

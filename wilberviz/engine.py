@@ -159,10 +159,13 @@ def worker_count(client) -> int:
     return max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values()))
 
 
-def where(client, scheduler: str | None) -> str:
-    """'running on ...; dashboard: ...': the line a command prints before its runs."""
+def where(client, scheduler: str | None, dashboard: bool = True) -> str:
+    """'running on ...; dashboard: ...': the line a command prints before its runs (a local cluster
+    started without its dashboard: 'running on ...' alone)."""
     n = len(client.scheduler_info().get("workers", {}))
     place = scheduler or f"a local cluster of {n} single-threaded workers"
+    if not (dashboard or scheduler):
+        return f"running on {place}"
     dash = client.dashboard_link if (scheduler or has_dashboard()) else "(none: pip install bokeh)"
     return f"running on {place}; dashboard: {dash}"
 
@@ -196,18 +199,19 @@ class DaskMap:
 
 
 @contextmanager
-def engine_map(scheduler: str | None, workers: int | None) -> Iterator[DaskMap]:
+def engine_map(scheduler: str | None, workers: int | None, dashboard: bool = True) -> Iterator[DaskMap]:
     """The run map of a command's ``--scheduler``/``--workers``: a one-line error and exit code 2 for
     bad options or an unreachable scheduler, exit code 1 if the local cluster does not start or a
-    run's worker dies twice; prints where the runs go."""
+    run's worker dies twice; prints where the runs go. ``dashboard=False`` starts a local cluster
+    without its dashboard (0.9 s of a 1.9 s start: for a command of seconds)."""
     from distributed import KilledWorker
 
     try:
         check_options(scheduler, workers)
-        with dask_client(scheduler, workers) as client:
+        with dask_client(scheduler, workers, **({} if dashboard else {"dashboard_address": None})) as client:
             if scheduler is not None:
                 check_workers(client)
-            typer.echo(where(client, scheduler), err=True)
+            typer.echo(where(client, scheduler, dashboard), err=True)
             yield DaskMap(client)
     except KilledWorker as exc:
         typer.echo(f"error: a run's worker died twice (it was retried once): {one_line(exc)}", err=True)
