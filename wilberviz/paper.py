@@ -3,19 +3,26 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
+import signal
 import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import wait as wait_for
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
 
 from wilberviz.solver.pendulum.bob import mass_properties
+from wilberviz.solver.pendulum.model import Pendulum
 from wilberviz.solver.pendulum.model_card import model_card
 from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.studies.analysis import beat_summary
-from wilberviz.solver.studies.simulation import RunSettings
+from wilberviz.solver.studies.simulation import Run, RunSettings, SimulationError, collect
 
 from .plots import pyplot
-from .progress import run_with_progress
+from .progress import Progress, ctrl_c_between_steps, run_with_progress
 
 PLOTS = "wilberviz paper draws its figure"     # what needs matplotlib (wilberviz.plots)
 
@@ -51,6 +58,86 @@ def _clearance(model, traj) -> dict:
                 frames_below_zero=int(np.sum(gap < 0)), frames=len(gap))
 
 
+def _label(name: str, p: Parameters, more: str = "") -> str:
+    return f"{name} run (e = {p.bob.eccentricity * 1e3:.3f} mm{more})"
+
+
+def _results(p: Parameters, model, run, traj, card) -> dict:
+    """What the figure and the summary take from one run."""
+    I_zz = mass_properties(p.bob).Theta[2, 2]
+    return dict(traj=traj, summary=_summary(traj, run, card, I_zz), I_zz=I_zz, e_mm=p.bob.eccentricity * 1e3,
+                wall_s=traj.wall_seconds, stats=traj.stats, clearance=_clearance(model, traj))
+
+
+def _compute(runs: dict[str, Parameters], st: RunSettings, card) -> dict:
+    """{name: _results} of every run: the first here with its progress bar, the second (the tuned run)
+    at the same time in a process of its own, on the second core (the two runs are independent: the
+    paper's 20 s took 80 s so against 156 s one after the other, docs/performance.md). Ctrl-C stops
+    both between time steps."""
+    (first, p1), *rest = runs.items()
+    if not rest:
+        return {first: _results(p1, *_run(p1, st, _label(first, p1)), card)}
+    [(second, p2)] = rest
+    ctx = multiprocessing.get_context("spawn")
+    stop, t_now = ctx.Event(), ctx.Value("d", 0.0)
+    with ctrl_c_between_steps() as interrupted, \
+            ProcessPoolExecutor(1, mp_context=ctx, initializer=_beside_init, initargs=(stop, t_now)) as pool:
+        begun = time.perf_counter()
+        beside = pool.submit(_beside, p2, st, card, _label(second, p2))
+        try:
+            out = {first: _results(p1, *_run(p1, st, _label(first, p1, f"; the {second} run beside it")), card)}
+            bar = Progress(st.t_end, st.steps, _label(second, p2))
+            bar.t0 = begun
+            while not wait_for([beside], timeout=0.25).done:
+                if interrupted():
+                    raise KeyboardInterrupt
+                bar(t_now.value, int(round(t_now.value / st.dt)))
+        except BaseException:
+            stop.set()                      # the other process stops at its next step; the pool waits for it
+            raise
+        try:
+            got = beside.result()
+        except BrokenProcessPool as exc:
+            raise RuntimeError(f"{_label(second, p2)}: its process ended without a result ({exc})") from None
+        if got is None:                     # stopped by Ctrl-C here
+            raise KeyboardInterrupt
+        bar(st.t_end, st.steps)
+        bar.close()
+        out[second] = got
+    return out
+
+
+_stop = _t_now = None       # in the process of the run beside: what _beside_init was given
+
+
+def _beside_init(stop, t_now) -> None:
+    """The run beside's process: Ctrl-C reaches it with the whole terminal's process group, and the
+    command's process stops it (``stop``) between time steps instead."""
+    global _stop, _t_now
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _stop, _t_now = stop, t_now
+
+
+def _beside(p: Parameters, st: RunSettings, card, label: str) -> dict | None:
+    """:func:`_results` of a whole run in the run beside's process (None when stopped); a run that
+    cannot be prepared or a failed step raises RuntimeError, as :func:`_run` does."""
+    try:
+        model = Pendulum(p)
+        run = Run(model, st)
+    except SimulationError as exc:
+        raise RuntimeError(f"{label}: {exc}") from None
+
+    def progress(t: float, step: int) -> None:
+        _t_now.value = t
+
+    traj, error = collect(run, progress=progress, stop=_stop.is_set)
+    if isinstance(error, KeyboardInterrupt):
+        return None
+    if error is not None:
+        raise RuntimeError(f"{label}: {error}")
+    return _results(p, model, run, traj, card)
+
+
 def reproduce_fig3(params: Parameters, st: RunSettings, out: Path) -> dict:
     """Both runs, fig3.csv, fig3.png and summary.json in ``out``; the summary is returned. Run inside
     :func:`wilberviz.progress.ctrl_c_between_steps` to let Ctrl-C stop it between time steps."""
@@ -60,13 +147,8 @@ def reproduce_fig3(params: Parameters, st: RunSettings, out: Path) -> dict:
         runs["tuned"] = params.with_values(bob={"eccentricity": card.tuning_eccentricity_mm * 1e-3})
     else:
         print("the model's tuning inertia is out of the nuts' reach: only the paper's run", file=sys.stderr)
-    results = {}
-    for name, p in runs.items():
-        model, run, traj = _run(p, st, f"{name} run (e = {p.bob.eccentricity * 1e3:.3f} mm)")
-        I_zz = mass_properties(p.bob).Theta[2, 2]
-        results[name] = dict(traj=traj, summary=_summary(traj, run, card, I_zz), I_zz=I_zz,
-                             e_mm=p.bob.eccentricity * 1e3, wall_s=traj.wall_seconds, stats=traj.stats,
-                             clearance=_clearance(model, traj))
+    results = _compute(runs, st, card)
+    for name in runs:
         c = results[name]["clearance"]
         if c["clearance_min_mm"] < 0:
             print(f"{name} run: the coils touch or pass through each other (the model has no contact): least clearance "
