@@ -51,8 +51,9 @@ def first_peak(y: np.ndarray, prominence: float) -> int | None:
     4
     """
     y = np.asarray(y, dtype=float)
-    nz = np.flatnonzero(np.diff(y))                      # steps up or down, flat runs skipped
-    up = np.diff(y)[nz] > 0
+    d = np.diff(y)
+    nz = np.flatnonzero(d)                               # steps up or down, flat runs skipped
+    up = d[nz] > 0
     for k in np.flatnonzero(up[:-1] & ~up[1:]):          # a rise followed by a fall: a top
         p = (nz[k] + 1 + nz[k + 1]) // 2
         higher_left = np.flatnonzero(y[:p] > y[p])
