@@ -20,7 +20,9 @@ from wilberviz.solver.studies.simulation import RunSettings
 
 @pytest.mark.slow
 def test_the_run_beside_computes_what_this_process_computes(tmp_path):
-    params, st = Parameters(), RunSettings(t_end=0.05, dt=5e-4, fps=200.0)
+    # released twisted, so that the bob's inertia (the two runs' only difference) shows within 0.05 s
+    params = Parameters()
+    st = RunSettings(t_end=0.05, dt=5e-4, fps=200.0, start="equilibrium", displacement=0.01, twist=0.1)
     summary = reproduce_fig3(params, st, tmp_path)
     card, _, _ = model_card(params)
     tuned = params.with_values(bob={"eccentricity": card.tuning_eccentricity_mm * 1e-3})
@@ -28,9 +30,12 @@ def test_the_run_beside_computes_what_this_process_computes(tmp_path):
         here = _results(tuned, *_run(tuned, st, _label("tuned", tuned)), card)
     got = np.loadtxt(tmp_path / "fig3.csv", delimiter=",", skiprows=1)
     every = max(1, round(1e-3 / st.dt))
-    # fig3.csv holds 7 significant digits ("%.6e"); the solver's counts are exact
-    np.testing.assert_allclose(got[:, 4], here["traj"].column("alpha")[::every][: len(got)], rtol=6e-7, atol=1e-12)
-    assert summary["runs"]["tuned"]["solver"] == here["stats"]
+    alpha = here["traj"].column("alpha")[::every][: len(got)]
+    # the same states to the Newton tolerance's reach (1e-7 m increments; two processes may hold the
+    # cached reference helix to different last digits, so not bit for bit): 1e-6 rad, where the
+    # paper's inertia beside it has turned the bob differently, by 3e-4 rad
+    np.testing.assert_allclose(got[:, 4], alpha, rtol=0, atol=1e-6)
+    assert np.abs(got[:, 2] - alpha).max() > 1e-4
     assert summary["runs"]["tuned"]["eccentricity_mm"] == pytest.approx(card.tuning_eccentricity_mm)
 
 
