@@ -31,8 +31,8 @@ def test_the_run_beside_computes_what_this_process_computes(tmp_path):
     got = np.loadtxt(tmp_path / "fig3.csv", delimiter=",", skiprows=1)
     every = max(1, round(1e-3 / st.dt))
     alpha = here["traj"].column("alpha")[::every][: len(got)]
-    # the same states to the Newton tolerance's reach (1e-7 m increments; two processes may hold the
-    # cached reference helix to different last digits, so not bit for bit): 1e-6 rad, where the
+    # the same states to the Newton tolerance's reach (1e-7 m increments; not bit for bit: in the suite
+    # the two processes' runs once differed in their last digits, untraced): 1e-6 rad, where the
     # paper's inertia beside it has turned the bob differently, by 3e-4 rad
     np.testing.assert_allclose(got[:, 4], alpha, rtol=0, atol=1e-6)
     assert np.abs(got[:, 2] - alpha).max() > 1e-4
