@@ -35,6 +35,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def sigint_default() -> None:
+    """``preexec_fn`` of a command that a test stops with SIGINT (Ctrl-C): SIGINT at its default in the
+    child also where the suite itself runs with it ignored - started in the background of a
+    non-interactive shell, whose children inherit the ignore, so that Python installs no
+    KeyboardInterrupt handler in them."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Server:
     """`wilberviz serve` as a child process (``args``: more of its options); its stdout lines are
     collected by a thread."""
@@ -45,7 +53,8 @@ class Server:
         cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "wilberviz.cli"]
         self.proc = subprocess.Popen(cmd + ["serve", "--port", str(port), *args],
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
-                                     start_new_session=True, env={**os.environ, **(env or {})})
+                                     start_new_session=True, preexec_fn=sigint_default,
+                                     env={**os.environ, **(env or {})})
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self):

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rerun.chunk import RrdReader
+from test_browser import sigint_default
 
 from wilberviz.record import RrdLogger, check_port, check_recording, rerun_executable
 from wilberviz.solver.pendulum.model import Pendulum, tuning
@@ -277,7 +278,7 @@ def test_a_serving_replay_sleeps(recorded):
     open, and then it waits without using the CPU."""
     proc = subprocess.Popen([sys.executable, "-m", "wilberviz.cli", "replay", str(recorded[0]), "--web", "--port",
                              str(free_port())], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=sigint_default)
     try:
         lines = []                            # Rerun's first run on a machine prints a greeting first
         while not (lines and "Rerun web viewer:" in lines[-1]) and len(lines) < 100:

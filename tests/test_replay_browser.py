@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 from rerun.chunk import RrdReader
-from test_browser import ARTIFACTS, CHROMIUM_ARGS, ROOT, Server, free_port
+from test_browser import ARTIFACTS, CHROMIUM_ARGS, ROOT, Server, free_port, sigint_default
 
 pytestmark = pytest.mark.browser
 
@@ -52,7 +52,7 @@ class Replay(Server):
         self.lines: list[str] = []
         self.proc = subprocess.Popen(wilberviz() + ["replay", str(path), "--web", "--port", str(port)],
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
-                                     start_new_session=True)
+                                     start_new_session=True, preexec_fn=sigint_default)
         threading.Thread(target=self._read, daemon=True).start()
 
 
