@@ -291,8 +291,12 @@ def test_a_launched_modes_start_is_shown_with_its_digits(tab):
         tab.page.wait_for_timeout(200)
     assert m, "the mode was not launched:\n" + "\n".join(tab.server.lines[n:])
     disp, twist = float(m.group(1)), float(m.group(2))
-    tab.page.wait_for_timeout(1000)
-    shown_disp, shown_twist = tab.box("Pull down [mm]").input_value(), tab.box("Initial twist [deg]").input_value()
+    deadline = time.monotonic() + 10                  # the boxes follow the restart within a frame or two
+    while True:
+        shown_disp, shown_twist = tab.box("Pull down [mm]").input_value(), tab.box("Initial twist [deg]").input_value()
+        if abs(float(shown_disp) - disp) < 6e-5 or time.monotonic() > deadline:
+            break
+        tab.page.wait_for_timeout(200)
     assert abs(float(shown_disp) - disp) < 6e-5, f"pull down {disp} mm shown as {shown_disp!r}"
     assert abs(float(shown_twist) - twist) < 6e-5, f"twist {twist} deg shown as {shown_twist!r}"
 
