@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from test_browser import sigint_default
 
 from wilberviz.paper import _label, _results, _run, reproduce_fig3
 from wilberviz.progress import ctrl_c_between_steps
@@ -43,7 +44,8 @@ def test_the_run_beside_computes_what_this_process_computes(tmp_path):
 def test_ctrl_c_stops_both_runs(tmp_path):
     out = tmp_path / "fig"
     proc = subprocess.Popen([sys.executable, "-m", "wilberviz.cli", "paper", "--out", str(out), "--t-end", "20"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=sigint_default)
     try:
         seen = ""
         while "steps/s" not in seen:              # the first run's bar: both runs are under way

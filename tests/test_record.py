@@ -154,7 +154,8 @@ def test_rrd_verify_accepts_the_file(recorded):
 def test_ctrl_c_leaves_a_readable_file(tmp_path):
     path = tmp_path / "interrupted.rrd"
     proc = subprocess.Popen([sys.executable, "-m", "wilberviz.cli", "record", "--out", str(path), "--t-end", "20"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+                            preexec_fn=sigint_default)
     deadline = time.time() + 240
     first = None
     while time.time() < deadline:                 # wait until frames beyond the static part are on disk

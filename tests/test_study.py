@@ -11,6 +11,7 @@ import time
 
 import pyarrow.parquet as pq
 import pytest
+from test_browser import sigint_default
 from typer.testing import CliRunner
 
 from wilberviz.cli import app
@@ -211,7 +212,8 @@ def test_ctrl_c_leaves_a_readable_table(tmp_path):
     out = tmp_path / "study"
     proc = subprocess.Popen([sys.executable, "-m", "wilberviz.cli", "study", "--out", str(out), "--eccentricity",
                              "8,12,16", "--displacement", "10,20", "--t-end", "1", "--workers", "2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=sigint_default)
     try:
         deadline = time.monotonic() + 240
         while not (out / "results.parquet").exists() and proc.poll() is None and time.monotonic() < deadline:
