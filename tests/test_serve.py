@@ -740,6 +740,7 @@ def test_plots_that_teach_distinct_lumped_curves_the_current_e_and_symmetric_ran
         e = PARAMS.bob.eccentricity * 1e3
         jump = int(np.argmax(np.diff(data[marker]) > 0.5))
         assert data[0][jump] == pytest.approx(e) and data[0][jump + 1] == pytest.approx(e)
+        wait_until(lambda: app.gui_crossing_now.content, 10, "no caption")   # written just after the plot's data
         text = app.gui_crossing_now.content
         tune = app.session.statics.cached_tuning(PARAMS)
         for needle in ("vertical line", "Closest approach", f"e = {tune.eccentricity * 1e3:.2f} mm",
