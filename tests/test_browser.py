@@ -43,6 +43,13 @@ def sigint_default() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def start_command(*args: str, **kw) -> subprocess.Popen:
+    """``python -m wilberviz.cli ARGS`` as a child with its stdout and stderr piped as text, which a
+    test may stop with SIGINT (:func:`sigint_default`); ``kw`` goes to Popen."""
+    return subprocess.Popen([sys.executable, "-m", "wilberviz.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default, **kw)
+
+
 class Server:
     """`wilberviz serve` as a child process (``args``: more of its options); its stdout lines are
     collected by a thread."""

@@ -4,13 +4,11 @@
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
-from test_browser import sigint_default
+from test_browser import start_command
 
 from wilberviz.paper import _label, _results, _run, reproduce_fig3
 from wilberviz.progress import ctrl_c_between_steps
@@ -43,9 +41,7 @@ def test_the_run_beside_computes_what_this_process_computes(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_stops_both_runs(tmp_path):
     out = tmp_path / "fig"
-    proc = subprocess.Popen([sys.executable, "-m", "wilberviz.cli", "paper", "--out", str(out), "--t-end", "20"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=sigint_default)
+    proc = start_command("paper", "--out", str(out), "--t-end", "20", start_new_session=True)
     try:
         seen = ""
         while "steps/s" not in seen:              # the first run's bar: both runs are under way

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rerun.chunk import RrdReader
-from test_browser import sigint_default
+from test_browser import sigint_default, start_command
 
 from wilberviz.record import RrdLogger, check_port, check_recording, rerun_executable
 from wilberviz.solver.pendulum.model import Pendulum, tuning
@@ -153,9 +153,7 @@ def test_rrd_verify_accepts_the_file(recorded):
 @pytest.mark.slow
 def test_ctrl_c_leaves_a_readable_file(tmp_path):
     path = tmp_path / "interrupted.rrd"
-    proc = subprocess.Popen([sys.executable, "-m", "wilberviz.cli", "record", "--out", str(path), "--t-end", "20"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
-                            preexec_fn=sigint_default)
+    proc = start_command("record", "--out", str(path), "--t-end", "20", env=ENV)
     deadline = time.time() + 240
     first = None
     while time.time() < deadline:                 # wait until frames beyond the static part are on disk

@@ -11,7 +11,7 @@ import time
 
 import pyarrow.parquet as pq
 import pytest
-from test_browser import sigint_default
+from test_browser import start_command
 from typer.testing import CliRunner
 
 from wilberviz.cli import app
@@ -210,10 +210,8 @@ def test_a_failed_run_is_recorded_and_the_rest_complete(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_leaves_a_readable_table(tmp_path):
     out = tmp_path / "study"
-    proc = subprocess.Popen([sys.executable, "-m", "wilberviz.cli", "study", "--out", str(out), "--eccentricity",
-                             "8,12,16", "--displacement", "10,20", "--t-end", "1", "--workers", "2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=sigint_default)
+    proc = start_command("study", "--out", str(out), "--eccentricity", "8,12,16", "--displacement", "10,20",
+                         "--t-end", "1", "--workers", "2", start_new_session=True)
     try:
         deadline = time.monotonic() + 240
         while not (out / "results.parquet").exists() and proc.poll() is None and time.monotonic() < deadline:
