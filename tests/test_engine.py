@@ -2,15 +2,17 @@
 a run map) and the batched search that lets ``tune`` use it (wilberviz.solver.studies.tune)."""
 
 import math
+import os
 import pickle
 import socket
+import sys
 import time
 
 import pytest
 from typer.testing import CliRunner
 
 from wilberviz.cli import app
-from wilberviz.engine import DaskMap, dask_client
+from wilberviz.engine import DaskMap, dask_client, engine_map, start_method
 from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.solvers.generalized_alpha import StepError
 from wilberviz.solver.solvers.step_control import StepFailed
@@ -120,3 +122,40 @@ def test_a_task_that_fails_on_a_worker_raises_here(cluster_map):
     with pytest.raises(ValueError, match="math domain error"):
         cluster_map(math.sqrt, [4.0, -1.0])
     assert cluster_map(abs, [-1, -2, -3]) == [1, 2, 3]         # and the map goes on serving
+
+
+# -- the local cluster forked at the map's first call (tune's) --------------------------------------
+
+STATE_AT_FORK = "as imported"          # what a worker sees of this process: set before the first call
+
+
+def _worker_view(_):
+    from threadpoolctl import threadpool_info
+
+    blas = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    return os.getpid(), STATE_AT_FORK, max(blas, default=1)
+
+
+def test_the_local_cluster_forks_on_linux_unless_configured_otherwise():
+    import dask
+
+    assert start_method() == ("fork" if sys.platform.startswith("linux") else "spawn")
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        assert start_method() == "forkserver"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the local cluster forks on Linux only")
+def test_a_map_started_at_its_first_call_forks_its_workers_from_this_process(capsys):
+    global STATE_AT_FORK
+    with engine_map(None, 2, dashboard=False, at_first_call=True) as run_map:
+        assert run_map.workers == 2 and "running on" not in capsys.readouterr().err      # no cluster yet
+        STATE_AT_FORK = "set before the first call"
+        views = run_map(_worker_view, range(6))
+        assert "running on a local cluster of 2 single-threaded workers" in capsys.readouterr().err
+        assert run_map(abs, [-1, 2]) == [1, 2]                                  # the same cluster serves on
+    pids = {pid for pid, _, _ in views}
+    assert len(pids) <= 2 and os.getpid() not in pids                      # the workers' own processes
+    # a forked worker has this process's state of the moment (a spawned one would import this module
+    # afresh), and one BLAS thread although the variables that set it came after its BLAS was loaded
+    assert {state for _, state, _ in views} == {"set before the first call"}
+    assert {threads for _, _, threads in views} == {1}

@@ -368,7 +368,8 @@ def tune(
 
     from .engine import engine_map
 
-    with engine_map(scheduler, workers, dashboard=False) as run_map:      # seconds: no dashboard to watch
+    # seconds: no dashboard to watch; the workers fork once the model and its statics are made
+    with engine_map(scheduler, workers, dashboard=False, at_first_call=True) as run_map:
         try:
             res = tune_nuts(params, progress=lambda msg: typer.echo(msg, err=True), run_map=run_map)
         except (ConvergenceError, StepError, ValueError) as exc:

@@ -3,14 +3,16 @@
 ``wilberviz study``, ``tune`` and ``sweep`` hand their independent runs to the same engine:
 
 - :func:`dask_client`: by default a ``LocalCluster`` with one single-threaded worker process per core
-  (BLAS, OpenMP and numba pinned to one thread); ``--scheduler tcp://HOST:PORT`` submits to a running
+  (BLAS, OpenMP and numba pinned to one thread; forked from the command's process on Linux, so that
+  it starts with what that process has loaded); ``--scheduler tcp://HOST:PORT`` submits to a running
   cluster instead (dask-jobqueue on Slurm, a Kubernetes deployment, ``dask scheduler`` + ``dask
   worker`` by hand), whose workers must have this package installed. On the local cluster a worker
   that dies is replaced by its nanny and its task retried once.
 - :class:`DaskMap`: the cluster as the ``run_map`` of :mod:`wilberviz.solver.studies.parallel` (what
   :func:`~wilberviz.solver.studies.tune.tune_nuts` and :func:`~wilberviz.solver.studies.modes.sweep`
   take), so that ``solver/`` knows no engine.
-- :func:`engine_map`: both for a command, with its one-line errors and the line saying where the runs go.
+- :func:`engine_map`: both for a command, with its one-line errors and the line saying where the runs go
+  (the local cluster started there or, :class:`FirstCallMap`, at the map's first call).
 """
 
 from __future__ import annotations
@@ -19,8 +21,9 @@ import importlib.metadata
 import logging
 import os
 import signal
+import sys
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 
 import typer
 
@@ -48,12 +51,11 @@ def version() -> str:
 
 
 def limit_threads() -> None:
-    """One BLAS/OpenMP thread in this worker (a cluster's workers may not have the local cluster's
-    environment): threadpoolctl where installed; numba's own threads are not used by the kernels."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return
+    """One BLAS/OpenMP thread in this worker: the local cluster's thread-count variables reach only a
+    spawned worker (not a forked one, :func:`start_method`), and another cluster's workers may not
+    have them. numba's own threads are not used by the kernels."""
+    from threadpoolctl import threadpool_limits
+
     threadpool_limits(1)
 
 
@@ -98,9 +100,10 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
             raise SchedulerError(f"--scheduler {scheduler}: no dask scheduler answers there ({why} within "
                                  f"{CONNECT_TIMEOUT_S:g} s)") from None
     else:
-        n = workers or os.cpu_count() or 1
+        n = local_workers(workers)
         one = "1"
         with dask.config.set({"distributed.scheduler.allowed-failures": 1,     # a dead worker's task: one retry
+                              "distributed.worker.multiprocessing-method": start_method(),
                               "distributed.admin.system-monitor.gil.enabled": False,
                               # dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536: glibc then
                               # hands back and faults in again the step's temporaries, 130 000 page faults
@@ -135,6 +138,24 @@ def dask_setup(worker) -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:                      # not the worker's main thread: leave it
         pass
+
+
+def local_workers(workers: int | None) -> int:
+    """The local cluster's size: ``--workers``, by default one per core."""
+    return workers or os.cpu_count() or 1
+
+
+def start_method() -> str:
+    """How the local cluster starts its workers: ``fork`` on Linux where the dask configuration keeps
+    its default (``spawn``), else the configured method. A forked worker starts in 0.2 s instead of
+    0.8-0.9 s and inherits what the command's process has imported and loaded (numpy, scipy, the
+    solver, numba's compiled kernels: 1-2 s off each worker's first run); the thread-count variables
+    come too late for it, so each task limits BLAS to one thread itself (:func:`limit_threads`).
+    macOS's system libraries do not survive a fork: spawn there."""
+    import dask
+
+    method = dask.config.get("distributed.worker.multiprocessing-method", "spawn")   # distributed's default
+    return "fork" if method == "spawn" and sys.platform.startswith("linux") else method
 
 
 def has_dashboard() -> bool:
@@ -198,17 +219,44 @@ class DaskMap:
             shared.release()
 
 
+class FirstCallMap:
+    """The run map of a local cluster that starts at the map's first call, so that its workers fork
+    from a process that has built the model and loaded its kernels (:func:`start_method`); prints
+    ``announce(client)`` then. Its clients close with ``stack``."""
+
+    def __init__(self, stack: ExitStack, workers: int | None, announce: Callable, **options):
+        self.workers = local_workers(workers)
+        self._stack, self._announce, self._options = stack, announce, options
+        self._map: DaskMap | None = None
+
+    def __call__(self, fn: Callable, items: Sequence) -> list:
+        if self._map is None:
+            client = self._stack.enter_context(dask_client(None, self.workers, **self._options))
+            self._announce(client)
+            self._map = DaskMap(client)
+        return self._map(fn, items)
+
+
 @contextmanager
-def engine_map(scheduler: str | None, workers: int | None, dashboard: bool = True) -> Iterator[DaskMap]:
+def engine_map(scheduler: str | None, workers: int | None, dashboard: bool = True,
+               at_first_call: bool = False) -> Iterator[DaskMap | FirstCallMap]:
     """The run map of a command's ``--scheduler``/``--workers``: a one-line error and exit code 2 for
     bad options or an unreachable scheduler, exit code 1 if the local cluster does not start or a
     run's worker dies twice; prints where the runs go. ``dashboard=False`` starts a local cluster
-    without its dashboard (0.9 s of a 1.9 s start: for a command of seconds)."""
+    without its dashboard (0.9 s of a 1.9 s start: for a command of seconds); ``at_first_call`` starts
+    it at the map's first call (:class:`FirstCallMap`: for a command that prepares before its runs,
+    with no thread of its own running then)."""
     from distributed import KilledWorker
 
+    options = {} if dashboard else {"dashboard_address": None}
     try:
         check_options(scheduler, workers)
-        with dask_client(scheduler, workers, **({} if dashboard else {"dashboard_address": None})) as client:
+        with ExitStack() as stack:
+            if scheduler is None and at_first_call:
+                yield FirstCallMap(stack, workers, lambda c: typer.echo(where(c, None, dashboard), err=True),
+                                   **options)
+                return
+            client = stack.enter_context(dask_client(scheduler, workers, **options))
             if scheduler is not None:
                 check_workers(client)
             typer.echo(where(client, scheduler, dashboard), err=True)
