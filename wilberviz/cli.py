@@ -418,7 +418,7 @@ def sweep(
 
     from .engine import engine_map
 
-    with engine_map(scheduler, workers) as run_map:
+    with engine_map(scheduler, workers, at_first_call=True) as run_map:      # forked after the statics
         try:
             rows = run_sweep(params, values, run_map=run_map,
                              progress=lambda i, n: typer.echo(f"\r  {i}/{n} eccentricities", err=True, nl=i == n))
