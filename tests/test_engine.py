@@ -159,3 +159,25 @@ def test_a_map_started_at_its_first_call_forks_its_workers_from_this_process(cap
     # afresh), and one BLAS thread although the variables that set it came after its BLAS was loaded
     assert {state for _, state, _ in views} == {"set before the first call"}
     assert {threads for _, _, threads in views} == {1}
+
+
+def test_a_dashboard_port_in_use_is_no_warning_and_the_line_names_the_port_taken():
+    import warnings
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            with dask_client(None, 1, dashboard_address=f"127.0.0.1:{port}") as client:
+                link = client.dashboard_link
+    assert not [w for w in seen if "already in use" in str(w.message)]
+    assert f":{port}/" not in link and link.endswith("/status")     # (dask took another; `where` prints it)
+
+
+def test_without_the_dashboard_the_scheduler_leaves_its_port_free():
+    # its other HTTP routes go anywhere free, not to 8787, where another cluster's dashboard may be
+    with dask_client(None, 1, dashboard_address=None) as client:
+        assert client.dashboard_link is None or ":8787/" not in client.dashboard_link
+        assert client.cluster.scheduler.http_server.port != 8787

@@ -22,6 +22,7 @@ import logging
 import os
 import signal
 import sys
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 
@@ -110,12 +111,19 @@ def dask_client(scheduler: str | None = None, workers: int | None = None,
                               # and 0.4 s of system time in a 5 s tune run (against 5 000); glibc's own
                               # adaptive threshold instead (a user's variable of that name still wins)
                               "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            dash = dashboard_address if has_dashboard() else None
             try:
-                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                       dashboard_address=dashboard_address if has_dashboard() else None,
-                                       silence_logs=logging.ERROR, preload=["wilberviz.engine"],  # dask_setup
-                                       env={"OMP_NUM_THREADS": one, "OPENBLAS_NUM_THREADS": one,
-                                            "MKL_NUM_THREADS": one, "NUMBA_NUM_THREADS": one})
+                with warnings.catch_warnings():
+                    # a dashboard port in use: dask takes another and says so; the line of `where` names it
+                    warnings.filterwarnings("ignore", "Port .* is already in use", UserWarning)
+                    cluster = LocalCluster(
+                        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=dash,
+                        # without the dashboard the scheduler still serves its other HTTP routes, at 8787
+                        # unless told: anywhere free instead
+                        scheduler_kwargs=None if dash else {"dashboard_address": "127.0.0.1:0"},
+                        silence_logs=logging.ERROR, preload=["wilberviz.engine"],           # dask_setup
+                        env={"OMP_NUM_THREADS": one, "OPENBLAS_NUM_THREADS": one, "MKL_NUM_THREADS": one,
+                             "NUMBA_NUM_THREADS": one})
             except (RuntimeError, OSError, TimeoutError) as exc:
                 raise EngineError(f"the local cluster of {n} workers did not start ({one_line(exc)})") from None
             client = Client(cluster)
