@@ -28,6 +28,10 @@ from .simulation import Run, RunSettings, pulled_down
 
 PAPER_INERTIA_ZZ = 1.247e-4       # [kg m^2] the paper's bob (e = 7.75 mm)
 RELEASE_DISPLACEMENT = 5e-3       # [m] the tuning runs' release below the equilibrium
+# [s] the search's time step, twice the closing runs' (the live step): 200 steps a carrier period; its
+# vertex lies 0.7 um from the one found at 2.5e-3 (14.8998 against 14.9005 mm), within the search's
+# own 1 um, and a run takes 1.4-1.5 s instead of 2.0 s (docs/performance.md)
+SEARCH_DT = 5e-3
 
 
 @dataclass
@@ -180,7 +184,8 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, spacing:
     round does where its best run lies between two others (on two workers: four runs 0.6 mm apart):
     the short runs' exchange is a parabola in e to within 3e-5 over the window (fitted to 15 runs of
     the paper's spring), whose vertex three runs 0.6-0.75 mm apart place within 1 um
-    (docs/performance.md). The two closing runs end after their exchange's first maximum."""
+    (docs/performance.md). The search's runs step at :data:`SEARCH_DT`, the two closing runs at the
+    live step, each ending after its exchange's first maximum."""
     say = progress or (lambda msg: None)
     model = Pendulum(params)
     p = model.params
@@ -205,7 +210,7 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, spacing:
         release(e0, t_end=0.01)
 
     def batch(es: list[float]) -> list[float]:
-        done = run_map(partial(release, t_end=t_short), es)
+        done = run_map(partial(release, t_end=t_short, dt=SEARCH_DT), es)
         for r in done:
             say(f"  e = {r.eccentricity * 1e3:.3f} mm: {100 * r.exchange_fraction:.2f} % of the energy moved "
                 "into twisting")
