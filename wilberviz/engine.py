@@ -192,7 +192,7 @@ def where(client, scheduler: str | None, dashboard: bool = True) -> str:
     """'running on ...; dashboard: ...': the line a command prints before its runs (a local cluster
     started without its dashboard: 'running on ...' alone)."""
     n = len(client.scheduler_info().get("workers", {}))
-    place = scheduler or f"a local cluster of {n} single-threaded workers"
+    place = scheduler or f"a local cluster of {n} single-threaded worker{'' if n == 1 else 's'}"
     if not (dashboard or scheduler):
         return f"running on {place}"
     dash = client.dashboard_link if (scheduler or has_dashboard()) else "(none: pip install bokeh)"
