@@ -1,5 +1,5 @@
 """The tuned nuts on the FE model: `tune_nuts` here (one process) and on a dask LocalCluster of 2
-workers (what `wilberviz tune` does), then a 30 s FE run at the tuned eccentricity.
+workers started at the search's first map (what `wilberviz tune` does), then a 30 s FE run at the tuned eccentricity.
 
 Run: python benchmarks/tune.py [--elements 128] [--t-end 30] [--workers 2]
 Prints for each engine the wall time, the FE runs and the tuned eccentricity, the speed-up of the
@@ -14,13 +14,14 @@ in `wilberviz tune`).
 import argparse
 import sys
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _host import print_host_speed  # noqa: E402
 
-from wilberviz.engine import DaskMap, dask_client  # noqa: E402
+from wilberviz.engine import FirstCallMap  # noqa: E402
 from wilberviz.solver.pendulum.bob import eccentricity_for_inertia  # noqa: E402
 from wilberviz.solver.pendulum.model import Pendulum  # noqa: E402
 from wilberviz.solver.pendulum.params import Parameters  # noqa: E402
@@ -46,13 +47,14 @@ def main():
     print(f"tune_nuts here: {wall_here:.1f} s wall, {len(res.runs)} FE runs, e = {res.eccentricity * 1e3:.3f} mm",
           flush=True)
     print(f"-- a local cluster of {args.workers} workers", flush=True)
-    t0 = time.perf_counter()
-    with dask_client(None, args.workers, dashboard_address=None) as client:
-        t_start = time.perf_counter() - t0
-        res2, wall_there = timed_tune(params, DaskMap(client))
-    print(f"tune_nuts on {args.workers} workers: {wall_there:.1f} s wall (+ {t_start:.1f} s cluster start), "
-          f"{len(res2.runs)} FE runs, e = {res2.eccentricity * 1e3:.3f} mm", flush=True)
-    print(f"speed-up: {wall_here / (wall_there + t_start):.2f}x with the cluster's start "
+    with ExitStack() as stack:      # started at the map's first call, forked from here: as `wilberviz tune`
+        res2, wall_there = timed_tune(params, FirstCallMap(stack, args.workers, lambda c: None,
+                                                           dashboard_address=None))
+        t0 = time.perf_counter()
+    t_close = time.perf_counter() - t0
+    print(f"tune_nuts on {args.workers} workers: {wall_there:.1f} s wall (the cluster's start included; "
+          f"+ {t_close:.1f} s to close it), {len(res2.runs)} FE runs, e = {res2.eccentricity * 1e3:.3f} mm", flush=True)
+    print(f"speed-up: {wall_here / (wall_there + t_close):.2f}x with the cluster's close "
           f"({wall_here / wall_there:.2f}x without); the two searches' e differ by "
           f"{abs(res.eccentricity - res2.eccentricity) * 1e3:.3f} mm")
     print(f"tuned e = {res2.eccentricity * 1e3:.3f} mm (linear estimate {res2.estimate * 1e3:.3f} mm); "
