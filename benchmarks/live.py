@@ -13,7 +13,8 @@ Prints, in this order (--only picks some: compute,delivery,load,latency,cold,mem
    lecturer's tab, against the lecturer's tab alone: the server's frame rate and CPU, and the frames
    the lecturer's tab lost (pushed but never received);
 4. latency: from a restart (the slider's effect, after its debounce) to the first frame of the new run
-   on the server, for five eccentricities;
+   on the server, for five eccentricities, then for the same five again from a run cache (a run stopped
+   after 1 s is cached);
 5. cold start: `wilberviz serve` started twice (the second with the disk cache warm) with a tab
    connecting as soon as it can: ``first motion N s after serve`` (the first frame of the run in the
    tab's readout), and when the URL and the pendulum at rest came;
@@ -285,18 +286,29 @@ def load(app, tabs: int, seconds: float) -> None:
 
 
 def latency(app) -> None:
-    from wilberviz.controls import DEBOUNCE
+    import tempfile
 
-    out = []
-    for e in (0.009, 0.011, 0.013, 0.0147, 0.00775):
-        t0 = time.monotonic()
-        gen = app.restart(eccentricity=e)
-        while not any(g == gen for g, _ in app.shown) and time.monotonic() - t0 < 30:
-            time.sleep(0.005)
-        out.append(time.monotonic() - t0)
-        time.sleep(1.5)
+    from wilberviz.controls import DEBOUNCE
+    from wilberviz.runcache import RunCache
+
+    es = (0.009, 0.011, 0.013, 0.0147, 0.00775)
+    out, again, cached = [], [], 0
+    with tempfile.TemporaryDirectory() as tmp:
+        kept, app.session.cache = app.session.cache, RunCache(tmp)         # a run cache of its own, for now
+        for series in (out, again):         # the second time each run comes from the run cache
+            for e in es:
+                t0 = time.monotonic()
+                gen = app.restart(eccentricity=e)
+                while not any(g == gen for g, _ in app.shown) and time.monotonic() - t0 < 30:
+                    time.sleep(0.005)
+                series.append(time.monotonic() - t0)
+                cached += series is again and app.session.worker.source == "cache"
+                time.sleep(1.5)
+        app.session.cache = kept
     print(f"  restart -> first new frame shown: {', '.join(f'{x:.2f}' for x in out)} s "
           f"(+ the {DEBOUNCE:g} s slider debounce; max {max(out) + DEBOUNCE:.2f} s)", flush=True)
+    print(f"  the same again, {cached} of {len(es)} from the run cache: {', '.join(f'{x:.2f}' for x in again)} s "
+          f"(+ the debounce; max {max(again) + DEBOUNCE:.2f} s)", flush=True)
 
 
 def cold_start(elements: int) -> None:

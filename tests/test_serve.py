@@ -232,34 +232,44 @@ def test_mode_buttons_launch_along_the_lumped_mode_shapes(statics):
         app.stop()
 
 
+class Clock:
+    """A clock the test moves (seconds)."""
+
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
 def test_one_slow_drag_is_one_restart():
     # a slow client's drag: nine updates 0.3 s apart (longer than the shortest rest); one restart, with
-    # the last value, once the drag has settled
-    pending = Debounce()
+    # the last value, once the drag has settled (on a clock of the test's own, polled every 10 ms)
+    clock = Clock()
+    pending = Debounce(clock=clock)
     due = []
 
     def poll(seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        for _ in range(round(seconds / 0.01)):
+            clock.t += 0.01
             if (c := pending.due()) is not None:
-                due.append((time.monotonic(), c))
-            time.sleep(0.01)
+                due.append((clock.t, c))
 
     for i in range(9):
         pending.add(client=1, eccentricity=0.010 + i * 1e-4)
         poll(0.3)
-    last = time.monotonic() - 0.3
+    last = clock.t - 0.3
     poll(3.0)
     assert len(due) == 1, f"{len(due)} restarts for one drag: {due}"
     assert due[0][1] == {"eccentricity": 0.010 + 8 * 1e-4}
     assert due[0][0] - last >= 0.8, "restarted before the drag had settled"
-    # a single click of a fast client restarts after the shortest rest
-    pending = Debounce()
+    # a single click of a fast client restarts after the shortest rest, at the first poll after it
+    pending, due = Debounce(clock=clock), []
     pending.add(client=2, displacement=0.02)
-    t0 = time.monotonic()
-    while (c := pending.due()) is None and time.monotonic() - t0 < 3:
-        time.sleep(0.01)
-    assert c == {"displacement": 0.02} and DEBOUNCE <= time.monotonic() - t0 < DEBOUNCE + 0.3
+    t0 = clock.t
+    poll(3.0)
+    assert [c for _, c in due] == [{"displacement": 0.02}]
+    assert DEBOUNCE <= due[0][0] - t0 < DEBOUNCE + 0.01 + 1e-9
 
 
 def wait_until(condition, timeout: float, what: str):

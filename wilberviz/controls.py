@@ -63,10 +63,11 @@ class Debounce:
 
     They rest once no change has come for ``wait`` seconds, or for ``REST_PER_GAP`` times the longest
     interval between consecutive updates of the client that sent them (at most ``max_wait``): a slow
-    client's drag arrives as updates a few tenths of a second apart, and is still one restart."""
+    client's drag arrives as updates a few tenths of a second apart, and is still one restart.
+    ``clock``: the seconds it measures rest in (a test's own clock: no wall time involved)."""
 
-    def __init__(self, wait: float = DEBOUNCE, max_wait: float = MAX_REST):
-        self.wait, self.max_wait = wait, max_wait
+    def __init__(self, wait: float = DEBOUNCE, max_wait: float = MAX_REST, clock=time.monotonic):
+        self.wait, self.max_wait, self._clock = wait, max_wait, clock
         self._lock = threading.Lock()
         self._since = 0.0
         self._rest = wait
@@ -76,7 +77,7 @@ class Debounce:
 
     def add(self, client=None, **changes) -> None:
         """Collect ``changes`` from ``client`` (an id; None for the server's own changes)."""
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             prev = self._last.get(client)
             if prev is not None and now - prev < self.max_wait:
@@ -95,7 +96,7 @@ class Debounce:
     def due(self) -> dict | None:
         """The collected changes once they have rested (then forgotten), else None."""
         with self._lock:
-            if self._changes is None or time.monotonic() - self._since < self._rest:
+            if self._changes is None or self._clock() - self._since < self._rest:
                 return None
             changes, self._changes = self._changes, None
             return changes
