@@ -4,11 +4,13 @@ a run map) and the batched search that lets ``tune`` use it (wilberviz.solver.st
 import math
 import os
 import pickle
+import signal
 import socket
 import sys
 import time
 
 import pytest
+from test_browser import start_command
 from typer.testing import CliRunner
 
 from wilberviz.cli import app
@@ -181,3 +183,34 @@ def test_without_the_dashboard_the_scheduler_leaves_its_port_free():
     with dask_client(None, 1, dashboard_address=None) as client:
         assert client.dashboard_link is None or ":8787/" not in client.dashboard_link
         assert client.cluster.scheduler.http_server.port != 8787
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_tune_cancels_its_runs_in_one_line():
+    proc = start_command("tune", "--elements", "100", start_new_session=True)
+    try:
+        err = []
+        for line in proc.stderr:                   # until its runs are on the cluster
+            err.append(line)
+            if line.startswith("running on a local cluster"):
+                break
+        time.sleep(1.0)
+        os.killpg(proc.pid, signal.SIGINT)         # as Ctrl-C in a terminal: the whole process group
+        _, rest = proc.communicate(timeout=60)
+        err.append(rest)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    err = "".join(err)
+    assert proc.returncode == 130, err
+    assert "interrupted: the runs not finished were cancelled" in err
+    assert "Traceback" not in err and "Task exception" not in err, err
+    deadline = time.monotonic() + 10                # and its workers are gone with it
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        raise AssertionError("a worker of the interrupted tune outlived it")

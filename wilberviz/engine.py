@@ -215,11 +215,18 @@ class DaskMap:
         self.workers = worker_count(client)
 
     def __call__(self, fn: Callable, items: Sequence) -> list:
+        from distributed import as_completed
+
         items = list(items)
         [shared] = self.client.scatter([fn], broadcast=True, hash=False)
         futures = self.client.map(_call, [shared] * len(items), items, pure=False)
+        order = {f.key: i for i, f in enumerate(futures)}
+        out: list = [None] * len(futures)
         try:
-            return self.client.gather(futures)
+            # as they finish (a gather stopped by Ctrl-C leaves tasks that print tracebacks at the exit)
+            for done in as_completed(futures):
+                out[order[done.key]] = done.result()
+            return out
         except BaseException:
             self.client.cancel(futures)
             raise
@@ -250,10 +257,10 @@ def engine_map(scheduler: str | None, workers: int | None, dashboard: bool = Tru
                at_first_call: bool = False) -> Iterator[DaskMap | FirstCallMap]:
     """The run map of a command's ``--scheduler``/``--workers``: a one-line error and exit code 2 for
     bad options or an unreachable scheduler, exit code 1 if the local cluster does not start or a
-    run's worker dies twice; prints where the runs go. ``dashboard=False`` starts a local cluster
-    without its dashboard (0.9 s of a 1.9 s start: for a command of seconds); ``at_first_call`` starts
-    it at the map's first call (:class:`FirstCallMap`: for a command that prepares before its runs,
-    with no thread of its own running then)."""
+    run's worker dies twice, 130 after Ctrl-C (the runs left cancelled); prints where the runs go.
+    ``dashboard=False`` starts a local cluster without its dashboard (0.18 s instead of 0.7 s: for a
+    command of seconds); ``at_first_call`` starts it at the map's first call (:class:`FirstCallMap`:
+    for a command that prepares before its runs, with no thread of its own running then)."""
     from distributed import KilledWorker
 
     options = {} if dashboard else {"dashboard_address": None}
@@ -269,6 +276,9 @@ def engine_map(scheduler: str | None, workers: int | None, dashboard: bool = Tru
                 check_workers(client)
             typer.echo(where(client, scheduler, dashboard), err=True)
             yield DaskMap(client)
+    except KeyboardInterrupt:
+        typer.echo("interrupted: the runs not finished were cancelled", err=True)
+        raise typer.Exit(130) from None
     except KilledWorker as exc:
         typer.echo(f"error: a run's worker died twice (it was retried once): {one_line(exc)}", err=True)
         raise typer.Exit(1) from None
