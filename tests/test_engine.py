@@ -1,11 +1,13 @@
 """The engine that ``tune``, ``sweep`` and ``study`` share (wilberviz/engine.py: dask.distributed as
 a run map) and the batched search that lets ``tune`` use it (wilberviz.solver.studies.tune)."""
 
+import json
 import math
 import os
 import pickle
 import signal
 import socket
+import subprocess
 import sys
 import time
 
@@ -14,7 +16,7 @@ from test_browser import start_command
 from typer.testing import CliRunner
 
 from wilberviz.cli import app
-from wilberviz.engine import DaskMap, dask_client, engine_map, start_method
+from wilberviz.engine import DaskMap, dask_client, start_method
 from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.solvers.generalized_alpha import StepError
 from wilberviz.solver.solvers.step_control import StepFailed
@@ -128,39 +130,62 @@ def test_a_task_that_fails_on_a_worker_raises_here(cluster_map):
 
 # -- the local cluster forked at the map's first call (tune's) --------------------------------------
 
-STATE_AT_FORK = "as imported"          # what a worker sees of this process: set before the first call
+PROBE = """
+import json, os
+from threadpoolctl import threadpool_info
+from wilberviz.engine import engine_map, start_method
+
+STATE_AT_FORK = "as imported"      # what a worker sees of this process: set before the first call
 
 
-def _worker_view(_):
-    from threadpoolctl import threadpool_info
-
+def view(_):
     blas = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
     return os.getpid(), STATE_AT_FORK, max(blas, default=1)
 
 
-def test_the_local_cluster_forks_on_linux_unless_configured_otherwise():
+if __name__ == "__main__":
+    out = {"pid": os.getpid(), "method": start_method()}
+    with engine_map(None, 2, dashboard=False, at_first_call=True) as run_map:
+        STATE_AT_FORK = "set before the first call"
+        out["views"] = run_map(view, range(6))
+        out["again"] = run_map(abs, [-1, 2])
+    print(json.dumps(out))
+"""
+
+
+def test_the_local_cluster_spawns_where_configured_or_where_this_process_has_threads():
+    import threading
+
     import dask
 
-    assert start_method() == ("fork" if sys.platform.startswith("linux") else "spawn")
     with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
         assert start_method() == "forkserver"
+    idle = threading.Event()
+    other = threading.Thread(target=idle.wait)
+    other.start()
+    try:
+        assert start_method() == "spawn"         # a fork would copy none of the other thread's state
+    finally:
+        idle.set()
+        other.join()
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the local cluster forks on Linux only")
-def test_a_map_started_at_its_first_call_forks_its_workers_from_this_process(capsys):
-    global STATE_AT_FORK
-    with engine_map(None, 2, dashboard=False, at_first_call=True) as run_map:
-        assert run_map.workers == 2 and "running on" not in capsys.readouterr().err      # no cluster yet
-        STATE_AT_FORK = "set before the first call"
-        views = run_map(_worker_view, range(6))
-        assert "running on a local cluster of 2 single-threaded workers" in capsys.readouterr().err
-        assert run_map(abs, [-1, 2]) == [1, 2]                                  # the same cluster serves on
-    pids = {pid for pid, _, _ in views}
-    assert len(pids) <= 2 and os.getpid() not in pids                      # the workers' own processes
-    # a forked worker has this process's state of the moment (a spawned one would import this module
+def test_a_command_s_map_started_at_its_first_call_forks_its_workers_from_it(tmp_path):
+    # in a process of its own, as a command runs (a test runner's process has threads: it spawns)
+    script = tmp_path / "probe.py"
+    script.write_text(PROBE)
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["method"] == "fork" and out["again"] == [1, 2]
+    assert res.stderr.strip() == "running on a local cluster of 2 single-threaded workers"   # at the first call
+    pids = {pid for pid, _, _ in out["views"]}
+    assert len(pids) <= 2 and out["pid"] not in pids                           # the workers' own processes
+    # a forked worker has the command's state of the moment (a spawned one would import the script
     # afresh), and one BLAS thread although the variables that set it came after its BLAS was loaded
-    assert {state for _, state, _ in views} == {"set before the first call"}
-    assert {threads for _, _, threads in views} == {1}
+    assert {state for _, state, _ in out["views"]} == {"set before the first call"}
+    assert {threads for _, _, threads in out["views"]} == {1}
 
 
 def test_a_dashboard_port_in_use_is_no_warning_and_the_line_names_the_port_taken():

@@ -155,15 +155,22 @@ def local_workers(workers: int | None) -> int:
 
 def start_method() -> str:
     """How the local cluster starts its workers: ``fork`` on Linux where the dask configuration keeps
-    its default (``spawn``), else the configured method. A forked worker starts in 0.2 s instead of
-    0.8-0.9 s and inherits what the command's process has imported and loaded (numpy, scipy, the
-    solver, numba's compiled kernels: 1-2 s off each worker's first run); the thread-count variables
-    come too late for it, so each task limits BLAS to one thread itself (:func:`limit_threads`).
-    macOS's system libraries do not survive a fork: spawn there."""
+    its default (``spawn``) and this process runs no thread besides its main one, else the configured
+    method. A forked worker starts in 0.2 s instead of 0.8-0.9 s and inherits what the command's
+    process has imported and loaded (numpy, scipy, the solver, numba's compiled kernels: 1-2 s off each
+    worker's first run); the thread-count variables come too late for it, so each task limits BLAS to
+    one thread itself (:func:`limit_threads`). A fork copies only the thread that forks: whatever the
+    others held stays held in the child, and what only their frames referenced is freed there (in the
+    test suite a PyAV decoder's thread pool, freed so, hung a forked worker for good). So a process
+    with threads of its own - a test runner's, a notebook's, a progress bar's - spawns; a command's
+    process forks before it starts any. macOS's system libraries do not survive a fork: spawn there."""
+    import threading
+
     import dask
 
     method = dask.config.get("distributed.worker.multiprocessing-method", "spawn")   # distributed's default
-    return "fork" if method == "spawn" and sys.platform.startswith("linux") else method
+    alone = threading.active_count() == 1
+    return "fork" if method == "spawn" and alone and sys.platform.startswith("linux") else method
 
 
 def has_dashboard() -> bool:
