@@ -163,7 +163,8 @@ def start_method() -> str:
     others held stays held in the child, and what only their frames referenced is freed there (in the
     test suite a PyAV decoder's thread pool, freed so, hung a forked worker for good). So a process
     with threads of its own - a test runner's, a notebook's, a progress bar's - spawns; a command's
-    process forks before it starts any. macOS's system libraries do not survive a fork: spawn there."""
+    process, whose only other threads are then the cluster's own, forks (dask supports that). macOS's
+    system libraries do not survive a fork: spawn there."""
     import threading
 
     import dask
