@@ -26,7 +26,7 @@ os.environ["WILBERVIZ_CACHE_DIR"] = "off"      # (before the workers start: they
 
 from _host import print_host_speed  # noqa: E402
 
-from wilberviz.engine import dask_client  # noqa: E402
+from wilberviz.engine import command_process, dask_client  # noqa: E402
 from wilberviz.study import ResultsTable, Spec, StudyProgress, plan_study, run_study  # noqa: E402
 
 
@@ -66,6 +66,7 @@ def main():
     ap.add_argument("--t-end", type=float, default=5.0)
     ap.add_argument("--dt", type=float, default=2.5e-3)
     args = ap.parse_args()
+    command_process()          # its clusters start as the command's do (forked on Linux)
     plan = plan_study(None, Spec(), eccentricity_mm=[10.0, 15.0, 20.0, 25.0], displacement_mm=[10.0, 40.0],
                       t_end=args.t_end, dt=args.dt)
     print(f"grid: {len(plan.runs)} runs (e 10:25:5 mm x pull-down 10, 40 mm), {args.t_end:g} s each at "

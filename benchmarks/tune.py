@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _host import print_host_speed  # noqa: E402
 
-from wilberviz.engine import FirstCallMap  # noqa: E402
+from wilberviz.engine import FirstCallMap, command_process  # noqa: E402
 from wilberviz.solver.pendulum.bob import eccentricity_for_inertia  # noqa: E402
 from wilberviz.solver.pendulum.model import Pendulum  # noqa: E402
 from wilberviz.solver.pendulum.params import Parameters  # noqa: E402
@@ -40,6 +40,7 @@ def main():
     ap.add_argument("--t-end", type=float, default=30.0)
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
+    command_process()          # its clusters start as the command's do (forked on Linux)
     params = Parameters().with_values(discretization={"elements": args.elements})
     Pendulum(params).static_equilibrium()          # compiled kernels and the cached statics, for both
     print("-- here, one process", flush=True)

@@ -133,7 +133,7 @@ def test_a_task_that_fails_on_a_worker_raises_here(cluster_map):
 PROBE = """
 import json, os
 from threadpoolctl import threadpool_info
-from wilberviz.engine import engine_map, start_method
+from wilberviz.engine import command_process, engine_map, start_method
 
 STATE_AT_FORK = "as imported"      # what a worker sees of this process: set before the first call
 
@@ -144,7 +144,9 @@ def view(_):
 
 
 if __name__ == "__main__":
-    out = {"pid": os.getpid(), "method": start_method()}
+    out = {"pid": os.getpid(), "before": start_method()}
+    command_process()                  # as the CLI's entry point
+    out["method"] = start_method()
     with engine_map(None, 2, dashboard=False, at_first_call=True) as run_map:
         STATE_AT_FORK = "set before the first call"
         out["views"] = run_map(view, range(6))
@@ -153,11 +155,15 @@ if __name__ == "__main__":
 """
 
 
-def test_the_local_cluster_spawns_where_configured_or_where_this_process_has_threads():
+def test_the_local_cluster_spawns_where_configured_or_where_this_process_has_threads(monkeypatch):
     import threading
 
     import dask
 
+    from wilberviz import engine
+
+    assert start_method() == "spawn"             # this test process is no command's own
+    monkeypatch.setattr(engine, "_COMMAND_PROCESS", True)
     with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
         assert start_method() == "forkserver"
     idle = threading.Event()
@@ -178,7 +184,7 @@ def test_a_command_s_map_started_at_its_first_call_forks_its_workers_from_it(tmp
     res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
-    assert out["method"] == "fork" and out["again"] == [1, 2]
+    assert out["before"] == "spawn" and out["method"] == "fork" and out["again"] == [1, 2]
     assert res.stderr.strip() == "running on a local cluster of 2 single-threaded workers"   # at the first call
     pids = {pid for pid, _, _ in out["views"]}
     assert len(pids) <= 2 and out["pid"] not in pids                           # the workers' own processes

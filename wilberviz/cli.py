@@ -514,6 +514,9 @@ app.command("precompute")(precompute_command)
 
 
 def main() -> None:
+    from .engine import command_process
+
+    command_process()          # a command's own process: its local cluster may fork (engine.start_method)
     try:
         app()
     except KeyboardInterrupt:

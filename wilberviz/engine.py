@@ -153,25 +153,37 @@ def local_workers(workers: int | None) -> int:
     return workers or os.cpu_count() or 1
 
 
+_COMMAND_PROCESS = False
+
+
+def command_process() -> None:
+    """Mark this process as a command's own (the CLI's entry point calls this): its local cluster may
+    fork its workers (:func:`start_method`). A process that merely imports the engine - a test
+    runner's, a notebook's - spawns them."""
+    global _COMMAND_PROCESS
+    _COMMAND_PROCESS = True
+
+
 def start_method() -> str:
-    """How the local cluster starts its workers: ``fork`` on Linux where the dask configuration keeps
-    its default (``spawn``) and this process runs no thread besides its main one, else the configured
-    method. A forked worker starts in 0.2 s instead of 0.8-0.9 s and inherits what the command's
-    process has imported and loaded (numpy, scipy, the solver, numba's compiled kernels: 1-2 s off each
-    worker's first run); the thread-count variables come too late for it, so each task limits BLAS to
-    one thread itself (:func:`limit_threads`). A fork copies only the thread that forks: whatever the
-    others held stays held in the child, and what only their frames referenced is freed there (in the
-    test suite a PyAV decoder's thread pool, freed so, hung a forked worker for good). So a process
-    with threads of its own - a test runner's, a notebook's, a progress bar's - spawns; a command's
-    process, whose only other threads are then the cluster's own, forks (dask supports that). macOS's
-    system libraries do not survive a fork: spawn there."""
+    """How the local cluster starts its workers: ``fork`` on Linux in a command's process
+    (:func:`command_process`) that runs no thread besides its main one, where the dask configuration
+    keeps its default (``spawn``); else the configured method. A forked worker starts in 0.2 s
+    instead of 0.8-0.9 s and inherits what the command's process has imported and loaded (numpy,
+    scipy, the solver, numba's compiled kernels: 1-2 s off each worker's first run); the thread-count
+    variables come too late for it, so each task limits BLAS to one thread itself
+    (:func:`limit_threads`). A fork copies only the thread that forks: whatever the others held stays
+    held in the child, and what only their frames referenced is freed there (in the test suite a PyAV
+    decoder's thread pool, freed so, hung a forked worker for good; the test runner's threads were
+    started below ``threading``, which does not count them). So only a process whose state the
+    command knows forks: a command's, whose only other threads are then the cluster's own (dask
+    supports that). macOS's system libraries do not survive a fork: spawn there."""
     import threading
 
     import dask
 
     method = dask.config.get("distributed.worker.multiprocessing-method", "spawn")   # distributed's default
-    alone = threading.active_count() == 1
-    return "fork" if method == "spawn" and alone and sys.platform.startswith("linux") else method
+    known = _COMMAND_PROCESS and threading.active_count() == 1
+    return "fork" if method == "spawn" and known and sys.platform.startswith("linux") else method
 
 
 def has_dashboard() -> bool:
