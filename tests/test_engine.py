@@ -178,7 +178,7 @@ def test_the_local_cluster_spawns_where_configured_or_where_this_process_has_thr
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the local cluster forks on Linux only")
 def test_a_command_s_map_started_at_its_first_call_forks_its_workers_from_it(tmp_path):
-    # in a process of its own, as a command runs (a test runner's process has threads: it spawns)
+    # in a process of its own that marks itself as the CLI does (this test runner's process spawns)
     script = tmp_path / "probe.py"
     script.write_text(PROBE)
     res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
