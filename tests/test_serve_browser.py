@@ -111,9 +111,10 @@ class Tab:
         self.server, self.page, self.port = server, page, port
         self.received: list[tuple[float, bytes]] = []
 
-    def first_points(self, title: str, timeout: float) -> int:
-        """How many points the plot ``title`` had when the tab first received it (waits for it)."""
-        deadline, seen = time.monotonic() + timeout, 0
+    def first_points(self, title: str, timeout: float, since: int = 0) -> int:
+        """How many points the plot ``title`` had when the tab first received it after its message
+        ``since`` (waits for it)."""
+        deadline, seen = time.monotonic() + timeout, since
         while time.monotonic() < deadline:
             for _, payload in self.received[seen:]:
                 seen += 1
@@ -207,8 +208,18 @@ def test_a_plot_sent_before_its_data_draws_its_lines_once_they_come(tab):
     assert_plots_draw_their_data(plots)
     assert sum(p["shown"] for p in plots) >= 2, "the live plots are not on the page"
     page.get_by_text("Phase portrait and modes", exact=True).first.click()          # (the folder opens)
-    page.get_by_text("Show the phase portrait and the modes' energies").first.click()
-    assert tab.first_points(MODES_PLOT, timeout=30) <= 1, "the modes' plot came with its data: nothing checked"
+    show = page.get_by_text("Show the phase portrait and the modes' energies").first
+    # viser sends a new plot's message after the next tick may have filled it (its props are shared
+    # until sent): on a loaded host the tab can get it with its data. Then off and on again.
+    for _ in range(5):
+        since = len(tab.received)
+        show.click()
+        if tab.first_points(MODES_PLOT, timeout=30, since=since) <= 1:
+            break
+        show.click()
+        page.wait_for_timeout(500)
+    else:
+        raise AssertionError("the modes' plot came with its data five times: nothing checked")
     plots = wait_for_plots(page, lambda ps: any(p["title"] == MODES_PLOT and p["n"] >= 10 for p in ps))
     modes = [p for p in plots if p["title"] == MODES_PLOT]
     assert modes[0]["shown"], modes
