@@ -280,8 +280,15 @@ def test_text_that_is_no_number_is_replaced_by_the_models_value(tab):
     got = tab.wait_value("Pull down [mm]", "30")
     assert got == "30", f"'abc' typed into Pull down leaves {got!r} (the model's pull down is 30 mm)"
     assert tab.said(r"Not a number: pull down: 'abc' is not a number; kept 30 mm")
+    twisted, n = float(tab.box("Initial twist [deg]").input_value()) != 0.0, len(tab.server.lines)
     tab.type_into("Initial twist [deg]", "0")          # back to an untwisted start
     assert tab.wait_value("Initial twist [deg]", "0") == "0"
+    # and its restart, after the debounce: else it can come after the next test's click, which reads
+    # the first restart after it (seen on a loaded host)
+    deadline = time.monotonic() + 20
+    while twisted and not any(re.search(r"restart \d+: .* twist 0 deg", line) for line in tab.server.lines[n:]):
+        assert time.monotonic() < deadline, "typing 0 into Initial twist restarted nothing"
+        tab.page.wait_for_timeout(200)
 
 
 def test_a_launched_modes_start_is_shown_with_its_digits(tab):
