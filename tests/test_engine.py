@@ -245,3 +245,16 @@ def test_ctrl_c_in_tune_cancels_its_runs_in_one_line():
         time.sleep(0.1)
     else:
         raise AssertionError("a worker of the interrupted tune outlived it")
+
+
+def test_a_workers_lost_heartbeat_is_not_printed_other_errors_are():
+    import logging
+
+    from wilberviz.engine import _not_a_lost_heartbeat
+
+    def record(msg):
+        return logging.LogRecord("distributed.worker", logging.ERROR, __file__, 1, msg, (), None)
+
+    assert not _not_a_lost_heartbeat(record("Failed to communicate with scheduler during heartbeat."))
+    assert _not_a_lost_heartbeat(record("Unexpected exception during heartbeat. Closing worker."))
+    assert _not_a_lost_heartbeat(record("Compute Failed"))

@@ -141,11 +141,18 @@ def dask_setup(worker) -> None:
     """The local cluster's workers preload this module, and dask calls this as each starts: Ctrl-C
     in a terminal reaches the whole process group, and the command's own process handles it (cancels
     what is left, shuts the cluster down), so the workers ignore it rather than die printing
-    tracebacks."""
+    tracebacks. Nor do they print the traceback of a heartbeat that found the scheduler gone: it
+    lives in the command's process, and is gone when the command ends (an interrupted study printed
+    one on a loaded host)."""
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:                      # not the worker's main thread: leave it
         pass
+    logging.getLogger("distributed.worker").addFilter(_not_a_lost_heartbeat)
+
+
+def _not_a_lost_heartbeat(record: logging.LogRecord) -> bool:
+    return not record.getMessage().startswith("Failed to communicate with scheduler during heartbeat")
 
 
 def local_workers(workers: int | None) -> int:
