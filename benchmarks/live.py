@@ -295,16 +295,18 @@ def latency(app) -> None:
     out, again, cached = [], [], 0
     with tempfile.TemporaryDirectory() as tmp:
         kept, app.session.cache = app.session.cache, RunCache(tmp)         # a run cache of its own, for now
-        for series in (out, again):         # the second time each run comes from the run cache
-            for e in es:
-                t0 = time.monotonic()
-                gen = app.restart(eccentricity=e)
-                while not any(g == gen for g, _ in app.shown) and time.monotonic() - t0 < 30:
-                    time.sleep(0.005)
-                series.append(time.monotonic() - t0)
-                cached += series is again and app.session.worker.source == "cache"
-                time.sleep(1.5)
-        app.session.cache = kept
+        try:
+            for series in (out, again):     # the second time each run comes from the run cache
+                for e in es:
+                    t0 = time.monotonic()
+                    gen = app.restart(eccentricity=e)
+                    while not any(g == gen for g, _ in app.shown) and time.monotonic() - t0 < 30:
+                        time.sleep(0.005)
+                    series.append(time.monotonic() - t0)
+                    cached += series is again and app.session.worker.source == "cache"
+                    time.sleep(1.5)
+        finally:
+            app.session.cache = kept
     print(f"  restart -> first new frame shown: {', '.join(f'{x:.2f}' for x in out)} s "
           f"(+ the {DEBOUNCE:g} s slider debounce; max {max(out) + DEBOUNCE:.2f} s)", flush=True)
     print(f"  the same again, {cached} of {len(es)} from the run cache: {', '.join(f'{x:.2f}' for x in again)} s "

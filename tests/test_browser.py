@@ -50,6 +50,20 @@ def start_command(*args: str, **kw) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default, **kw)
 
 
+def group_gone(pgid: int, timeout: float = 10.0) -> bool:
+    """Whether every process of the group ``pgid`` (a command started in a session of its own, its
+    workers or the run beside it included) has ended within ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+
+
 class Server:
     """`wilberviz serve` as a child process (``args``: more of its options); its stdout lines are
     collected by a thread."""

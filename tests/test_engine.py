@@ -12,7 +12,7 @@ import sys
 import time
 
 import pytest
-from test_browser import start_command
+from test_browser import group_gone, start_command
 from typer.testing import CliRunner
 
 from wilberviz.cli import app
@@ -236,15 +236,7 @@ def test_ctrl_c_in_tune_cancels_its_runs_in_one_line():
     assert proc.returncode == 130, err
     assert "interrupted: the runs not finished were cancelled" in err
     assert "Traceback" not in err and "Task exception" not in err, err
-    deadline = time.monotonic() + 10                # and its workers are gone with it
-    while time.monotonic() < deadline:
-        try:
-            os.killpg(proc.pid, 0)
-        except ProcessLookupError:
-            break
-        time.sleep(0.1)
-    else:
-        raise AssertionError("a worker of the interrupted tune outlived it")
+    assert group_gone(proc.pid), "a worker of the interrupted tune outlived it"     # its workers with it
 
 
 def test_a_workers_lost_heartbeat_is_not_printed_other_errors_are():

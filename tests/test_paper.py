@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from test_browser import start_command
+from test_browser import group_gone, start_command
 
 from wilberviz.paper import _label, _results, _run, reproduce_fig3
 from wilberviz.progress import ctrl_c_between_steps
@@ -60,14 +60,7 @@ def test_ctrl_c_stops_both_runs(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted: the figure needs whole runs, nothing was written" in err and "Traceback" not in err, err
     assert not (out / "summary.json").exists()
-    deadline = time.monotonic() + 10
-    while True:                                   # the run beside's process is gone with the command
-        try:
-            os.killpg(proc.pid, 0)
-        except ProcessLookupError:
-            break
-        assert time.monotonic() < deadline, "a process of the command's group outlived it"
-        time.sleep(0.2)
+    assert group_gone(proc.pid), "a process of the command's group outlived it"   # the run beside's too
 
 
 def test_summary_holds_both_runs_computed_side_by_side(tmp_path):
