@@ -65,3 +65,15 @@ def test_reduced_rule_has_one_point_per_derivative_coefficient(degree):
     pts = rule.xi[rule.w > 0]
     Bd = basis(mesh.knots[1:-1], degree - 1, pts)
     assert np.linalg.matrix_rank(Bd) == mesh.nbasis - 1
+
+
+@pytest.mark.parametrize("degree", [1, 2, 3, 4])
+def test_basis_matches_scipy(degree):
+    # scipy's design matrix is an independent implementation of the same definition (de Boor)
+    from scipy.interpolate import BSpline
+
+    for elements in (1, 5, 128):
+        knots = open_uniform_knots(elements, degree)
+        x = np.r_[0.0, np.random.default_rng(degree).uniform(0, 1, 300), np.linspace(0, 1, elements + 1), 1.0]
+        ref = BSpline.design_matrix(x, knots, degree, extrapolate=False).toarray()
+        assert np.abs(basis(knots, degree, x) - ref).max() < 1e-14     # both sum products of <= p+1 ratios

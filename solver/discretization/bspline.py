@@ -1,7 +1,9 @@
 """Uniform open B-spline bases on [0, 1]: knots, element-wise Gauss-point tables, least squares.
 
-The evaluation is scipy's (``BSpline.design_matrix``); this module only arranges it per element
-for the compiled kernels, computed once.
+The basis functions are evaluated by the Cox-de Boor recursion (Piegl & Tiller, *The NURBS Book*,
+algorithm A2.2), and arranged per element for the compiled kernels, computed once. (scipy's
+``BSpline.design_matrix`` gives the same matrix; its module takes half a second to import, which
+every command paid: ``tests/test_bspline.py`` compares the two.)
 
 >>> mesh = Mesh(elements=4, degree=3)
 >>> mesh.nbasis
@@ -15,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import BSpline
 
 
 def open_uniform_knots(elements: int, degree: int) -> np.ndarray:
@@ -33,7 +34,7 @@ def basis(knots: np.ndarray, degree: int, x: np.ndarray, derivative: int = 0) ->
     x = np.clip(np.asarray(x, dtype=float), knots[0], knots[-1])
     n = len(knots) - degree - 1
     if derivative == 0:
-        return BSpline.design_matrix(x, knots, degree, extrapolate=False).toarray()
+        return _design_matrix(knots, degree, x)
     # coefficient map from N_{., p} to N_{., p-1} on knots[1:-1]
     lower = basis(knots[1:-1], degree - 1, x, derivative - 1)
     diff = np.zeros((n - 1, n))
@@ -43,6 +44,34 @@ def basis(knots: np.ndarray, degree: int, x: np.ndarray, derivative: int = 0) ->
             diff[a, a + 1] = degree / span
             diff[a, a] = -degree / span
     return lower @ diff
+
+
+def _design_matrix(knots: np.ndarray, degree: int, x: np.ndarray) -> np.ndarray:
+    """B[i, a] = N_{a,p}(x_i) by the Cox-de Boor recursion, all points at once.
+
+    x_i lies in the span [t_k, t_{k+1}) with p <= k < n (the last span closed at its right end),
+    where only N_{k-p}, ..., N_k are nonzero; they follow from N_{k,0} = 1 in p rounds of
+    N_{., j} from N_{., j-1} (Piegl & Tiller, A2.2).
+    """
+    t, p = knots, degree
+    n = len(t) - p - 1
+    k = np.clip(np.searchsorted(t, x, side="right") - 1, p, n - 1)
+    N = np.zeros((len(x), p + 1))
+    N[:, 0] = 1.0
+    left = np.zeros((len(x), p + 1))
+    right = np.zeros((len(x), p + 1))
+    for j in range(1, p + 1):
+        left[:, j] = x - t[k + 1 - j]
+        right[:, j] = t[k + j] - x
+        saved = np.zeros(len(x))
+        for r in range(j):
+            temp = N[:, r] / (right[:, r + 1] + left[:, j - r])
+            N[:, r] = saved + right[:, r + 1] * temp
+            saved = left[:, j - r] * temp
+        N[:, j] = saved
+    B = np.zeros((len(x), n))
+    B[np.arange(len(x))[:, None], k[:, None] - p + np.arange(p + 1)[None, :]] = N
+    return B
 
 
 def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
