@@ -149,8 +149,10 @@ if __name__ == "__main__":
     out["method"] = start_method()
     with engine_map(None, 2, dashboard=False, at_first_call=True) as run_map:
         STATE_AT_FORK = "set before the first call"
+        out["forks"] = run_map.forks_at_first_call
         out["views"] = run_map(view, range(6))
         out["again"] = run_map(abs, [-1, 2])
+        out["forks after"] = run_map.forks_at_first_call
     print(json.dumps(out))
 """
 
@@ -185,6 +187,7 @@ def test_a_command_s_map_started_at_its_first_call_forks_its_workers_from_it(tmp
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
     assert out["before"] == "spawn" and out["method"] == "fork" and out["again"] == [1, 2]
+    assert out["forks"] and not out["forks after"]     # what tune's warm-up steps ask (the workers now run)
     assert res.stderr.strip() == "running on a local cluster of 2 single-threaded workers"   # at the first call
     pids = {pid for pid, _, _ in out["views"]}
     assert len(pids) <= 2 and out["pid"] not in pids                           # the workers' own processes

@@ -271,6 +271,11 @@ class FirstCallMap:
         self._stack, self._announce, self._options = stack, announce, options
         self._map: DaskMap | None = None
 
+    @property
+    def forks_at_first_call(self) -> bool:
+        """Whether the workers yet to start will fork from this process (:func:`start_method`)."""
+        return self._map is None and start_method() == "fork"
+
     def __call__(self, fn: Callable, items: Sequence) -> list:
         if self._map is None:
             client = self._stack.enter_context(dask_client(None, self.workers, **self._options))

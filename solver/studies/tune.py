@@ -204,7 +204,7 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, spacing:
         f"with {t_short:.1f} s FE runs, {points} at a time")
     runs: list[ExchangeRun] = []
     release = partial(exchange_run, p, eq, lumped=lumped, start_q=pulled_down(model, eq, RELEASE_DISPLACEMENT, 0.0))
-    if run_map is not serial:
+    if getattr(run_map, "forks_at_first_call", False):
         # four steps here first (0.1 s): a map that forks its workers at its first call (the app's
         # local cluster) hands them the kernels those load, 1-2 s of each worker's first run
         release(e0, t_end=0.01)
