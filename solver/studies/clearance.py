@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numba as nb
 import numpy as np
@@ -197,8 +198,7 @@ def spring_clearance(knots: np.ndarray, degree: int, control_points: np.ndarray,
     cp = np.asarray(control_points, dtype=float)
     cp = cp[None] if cp.ndim == 2 else cp
     n = max(2, int(math.ceil(per_coil * coils)) + 1)
-    xi = np.linspace(0.0, 1.0, n)
-    B = basis(knots, degree, xi)                                    # (n, nbasis)
+    xi, B = _samples(tuple(np.asarray(knots, dtype=float)), degree, n)     # (n,), (n, nbasis)
     dist, pair = [], []
     for a in range(0, len(cp), chunk):
         pts = np.matmul(B, cp[a:a + chunk, :, :3])                  # (frames, n, 3)
@@ -209,6 +209,16 @@ def spring_clearance(knots: np.ndarray, degree: int, control_points: np.ndarray,
     mid = 0.5 * (xi[:-1] + xi[1:])
     where = np.where(p >= 0, mid[np.clip(p, 0, None)], np.nan)
     return Clearance(d, where)
+
+
+@lru_cache(maxsize=8)
+def _samples(knots: tuple, degree: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The n sample points of the wire's parameter and the basis there, once per spring (the app's
+    clearance thread asks at each batch of frames: 0.8 ms each time)."""
+    xi = np.linspace(0.0, 1.0, n)
+    B = basis(np.array(knots), degree, xi)
+    xi.flags.writeable = B.flags.writeable = False
+    return xi, B
 
 
 def coil_clearance(model, spring_frames: np.ndarray, per_coil: int = 48) -> Clearance:
