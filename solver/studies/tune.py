@@ -43,6 +43,12 @@ class ExchangeRun:
     t_end: float
 
 
+# the closing runs' end at the latest, in the lumped model's beats at tune: the FE pendulum's beat at its
+# tuned e is longer (1.36 of them at 128 elements, 1.78 at 100: the FE linearization's split agrees with
+# it), and its first exchange maximum must pass by a carrier period of smoothing before it is seen
+CLOSING_BEATS = 2.5
+
+
 def exchange_run(params: Parameters, eq: StaticState, e: float, lumped: LumpedModel, t_end: float,
                  displacement: float = RELEASE_DISPLACEMENT, dt: float = 2.5e-3, until_peak: bool = False,
                  start_q: np.ndarray | None = None) -> ExchangeRun:
@@ -221,7 +227,8 @@ def tune_nuts(params: Parameters | None = None, window: float = 1.5e-3, spacing:
     # the tuned run to its exchange's maximum (half a beat): beat period and exchange; and the paper's
     # inertia beside it
     e_paper = eccentricity_for_inertia(p.bob, PAPER_INERTIA_ZZ)
-    final, paper = run_map(partial(release, t_end=1.2 * lumped.beat_period, until_peak=True), [e_best, e_paper])
+    final, paper = run_map(partial(release, t_end=CLOSING_BEATS * lumped.beat_period, until_peak=True),
+                           [e_best, e_paper])
     runs += [final, paper]
     say(f"tuned e = {e_best * 1e3:.3f} mm: {100 * final.exchange_fraction:.2f} %; "
         f"paper inertia (e = {e_paper * 1e3:.2f} mm): {100 * paper.exchange_fraction:.2f} %")
