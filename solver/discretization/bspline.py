@@ -2,8 +2,8 @@
 
 The basis functions are evaluated by the Cox-de Boor recursion (Piegl & Tiller, *The NURBS Book*,
 algorithm A2.2), and arranged per element for the compiled kernels, computed once. (scipy's
-``BSpline.design_matrix`` gives the same matrix; its module takes half a second to import, which
-every command paid: ``tests/test_bspline.py`` compares the two.)
+``BSpline.design_matrix`` gives the same matrix, but importing its module - with scipy.special -
+cost every command that builds a model 0.2-0.5 s: ``tests/test_bspline.py`` compares the two.)
 
 >>> mesh = Mesh(elements=4, degree=3)
 >>> mesh.nbasis
