@@ -39,7 +39,7 @@ def test_equilibrium_and_stiffness_from_the_cache_are_the_solved_ones(tmp_path, 
     def no_solve(*args, **kw):
         raise AssertionError("solved again instead of loading the cache")
 
-    monkeypatch.setattr(StaticSolver, "continuation", no_solve)
+    monkeypatch.setattr(StaticSolver, "newton", no_solve)           # (the continuation calls it as well)
     again = model.static_equilibrium(cache=c)
     assert np.array_equal(again.q, eq.q) and np.array_equal(again.la, eq.la)
     assert (again.iterations, again.load_steps) == (eq.iterations, eq.load_steps)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from wilberviz.solver.parts.loads import BodyLoad
+from wilberviz.solver.pendulum.cache import Cache
 from wilberviz.solver.pendulum.model import ALPHA, Pendulum, Z
 from wilberviz.solver.pendulum.params import Parameters
 from wilberviz.solver.studies.theory import LoveHelix, open_coiled
@@ -86,3 +87,25 @@ def test_no_spurious_zero_energy_modes(paper_card):
     w = np.linalg.eigvalsh(0.5 * (Z.T @ K @ Z + (Z.T @ K @ Z).T))
     assert Z.shape[1] == s.nq - s.nla                       # the constraints are independent
     assert w[0] > 1e-6
+
+
+@pytest.mark.parametrize("environment", [{}, {"gravity": 20.0}])
+def test_the_equilibrium_from_the_loaded_helix_is_the_load_stepping_s(environment):
+    # two ways to one state: a damped Newton at full gravity from the Love estimate, and continuation
+    # in the load from the unloaded helix (at g = 20 the bob turns by more than pi: alpha continued)
+    model = Pendulum(Parameters().with_values(environment=environment))
+    s = model.system
+    eq = model.static_equilibrium(cache=Cache(None))
+    stepped = model.solver().continuation(s.q0, np.zeros(s.nla), lambda load: (s, load))
+    assert eq.load_steps == 1 and stepped.load_steps > 1
+    assert eq.iterations < stepped.iterations / 3          # the point of the estimate (23 against 116)
+    # both converged below 1e-9 of the weight; the soft modes leave the positions a few nm apart
+    assert np.abs(eq.q - stepped.q).max() < 1e-7
+    assert abs(model.bob_coordinates(eq.q)[ALPHA]) > np.pi or not environment
+
+
+def test_a_start_that_does_not_converge_falls_back_to_load_stepping(monkeypatch):
+    model = Pendulum()
+    monkeypatch.setattr(model, "loaded_helix", lambda: np.full(model.system.nq, np.nan))
+    eq = model.static_equilibrium(cache=Cache(None))
+    assert eq.load_steps == 10 and eq.force_residual < 1e-9 * model.force_scale

@@ -113,7 +113,8 @@ def info(
         f"  bob           m = {card.bob_mass_kg:.4f} kg, Theta = diag({I[0]:.4e}, {I[1]:.4e}, {I[2]:.4e}) kg m^2 "
         f"at e = {card.eccentricity_mm:g} mm",
         f"  equilibrium   stretch {card.static_stretch_m * 1e3:.2f} mm, twist {card.static_twist_rad:.4f} rad "
-        f"({card.load_steps} load steps, {card.newton_iterations} Newton iterations; residuals "
+        f"({card.load_steps} load step{'s' if card.load_steps != 1 else ''}, {card.newton_iterations} Newton "
+        f"iterations; residuals "
         f"{card.equilibrium_residual_N:.1e} N, |g| {card.constraint_residual:.1e})",
         f"  stiffness     k = {card.axial_stiffness_N_per_m:.4f} N/m, "
         f"delta = {card.torsional_stiffness_Nm_per_rad:.4e} N m/rad, "

@@ -9,6 +9,7 @@ its axis 3 vertical; both ends are rigid connections that keep the reference rel
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,8 +18,9 @@ from ..discretization.bspline import Mesh
 from ..parts.beam import CrossSection, DirectorBeam
 from ..parts.joints import BeamNodeFrame, BodyFrame, FixedFrame, PrescribedCoordinates, RigidConnection
 from ..parts.reference import FitReport, fit_reference, helix
-from ..parts.rigid_body import RigidBodyCardan
-from ..solvers.statics import StaticSolver, StaticState
+from ..parts.rigid_body import RigidBodyCardan, angles_from_matrix
+from ..solvers.statics import ConvergenceError, StaticSolver, StaticState
+from ..studies.theory import LoveHelix
 from ..system import System
 from .bob import eccentricity_for_inertia, mass_properties
 from .cache import Cache
@@ -87,8 +89,49 @@ class Pendulum:
         return q[self.system.coordinates(self.beam)].reshape(-1, 12)
 
     # -- static states -------------------------------------------------------------------------
+    def loaded_helix(self, samples: int = 33, per_element: int = 4) -> np.ndarray:
+        """q of an estimate of the static equilibrium: each piece of the wire as Love's uniform helix
+        under its own tension - the bob's weight and the wire's below it, at ``samples`` points -
+        stacked down from the clamp, its directors the Serret-Frenet frame as in the reference,
+        fitted at ``per_element`` points per element; the bob turned as the wire's lower end turned
+        and hung from it. It knows nothing of the clamped ends' bending: a start for a damped Newton
+        (docs/model.md#static-equilibrium)."""
+        p, mesh = self.params, self.mesh
+        love, g = LoveHelix(p.spring), p.environment.gravity
+        xs = np.linspace(0.0, 1.0, samples)          # the wire's parameter from the bob's end
+        states = [love.equilibrium((self.mass_properties.mass + self.beam.mass * x) * g) for x in xs]
+        xf = np.linspace(0.0, 1.0, 16 * mesh.elements + 1)
+        sin_a = np.interp(xf, xs, [math.sin(st.angle) for st in states])
+        R = np.interp(xf, xs, [st.radius for st in states])
+        L = p.spring.wire_length
+
+        def from_top(rate):                          # the integral from xi = 1 down to each point
+            steps = 0.5 * (rate[1:] + rate[:-1]) * np.diff(xf)
+            return -np.concatenate((np.cumsum(steps[::-1])[::-1], [0.0]))
+
+        z = self.Q0[-1, 2] + from_top(L * sin_a)
+        phi = 2 * np.pi * p.spring.coils + from_top(L * np.sqrt(1.0 - sin_a**2) / R)
+        r = np.stack([R * np.cos(phi), R * np.sin(phi), z], axis=-1)
+        T = np.gradient(r, xf, axis=0)
+        T /= np.linalg.norm(T, axis=1, keepdims=True)
+        N = np.stack([-np.cos(phi), -np.sin(phi), np.zeros_like(phi)], axis=-1)      # towards the axis
+        N -= np.sum(N * T, axis=1, keepdims=True) * T
+        N /= np.linalg.norm(N, axis=1, keepdims=True)
+        frames = np.concatenate((r, T, N, np.cross(T, N)), axis=1)
+        xi = np.linspace(0.0, 1.0, per_element * mesh.elements + 1)
+        Q = mesh.fit(xi, np.stack([np.interp(xi, xf, frames[:, k]) for k in range(12)], axis=-1))
+        q = self.system.q0.copy()
+        q[self.system.coordinates(self.beam)] = Q.ravel()
+        A = Q[0, 3:12].reshape(3, 3).T @ self.Q0[0, 3:12].reshape(3, 3)     # the lower end's turn
+        bob = self.system.coordinates(self.bob)
+        q[bob[:3]] = Q[0, 0:3] - A @ (self.Q0[0, 0:3] - self.system.q0[bob[:3]])
+        q[bob[3:6]] = angles_from_matrix(A, alpha_prev=phi[0])     # the end's azimuth: alpha beyond pi
+        return q
+
     def static_equilibrium(self, cache: Cache | None = None) -> StaticState:
-        """Load stepping from the unloaded helix to full gravity; kept in ``cache`` (by default
+        """Newton at full gravity from :meth:`loaded_helix`, no increment longer than an eighth of
+        the coil radius (25 iterations for the paper's spring), or where that fails load stepping
+        from the unloaded helix (116); kept in ``cache`` (by default
         :meth:`wilberviz.solver.pendulum.cache.Cache.default`) under :func:`statics_key`."""
         cache = Cache.default() if cache is None else cache
         key = statics_key(self.params)
@@ -98,7 +141,12 @@ class Pendulum:
                                float(hit["constraint_residual"]), int(hit["load_steps"]),
                                [tuple(h) for h in hit["history"]])
         s = self.system
-        eq = self.solver().continuation(s.q0, np.zeros(s.nla), lambda load: (s, load))
+        try:
+            eq = self.solver().newton(self.loaded_helix(), np.zeros(s.nla), 1.0, where="from the loaded helix",
+                                      max_increment=self.length_scale / 8, max_iter=60)
+            eq.load_steps, eq.history = 1, [(1.0, eq.iterations)]
+        except (ConvergenceError, RuntimeError, ValueError, np.linalg.LinAlgError):
+            eq = self.solver().continuation(s.q0, np.zeros(s.nla), lambda load: (s, load))
         cache.save("equilibrium", key, q=eq.q, la=eq.la, iterations=eq.iterations, force_residual=eq.force_residual,
                    constraint_residual=eq.constraint_residual, load_steps=eq.load_steps,
                    history=np.array(eq.history, dtype=float).reshape(-1, 2))

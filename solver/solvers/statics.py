@@ -94,17 +94,21 @@ class StaticSolver:
         zero = np.zeros(s.nq)
         return s.iteration_matrix(0.0, q, zero, zero, la, 0.0, 1.0, 0.0, load)
 
-    def newton(self, q, la, load: float = 1.0, system: System | None = None, where: str = "") -> StaticState:
+    def newton(self, q, la, load: float = 1.0, system: System | None = None, where: str = "",
+               max_increment: float | None = None, max_iter: int | None = None) -> StaticState:
         """Newton's method from (q, la) on ``system`` (default: the solver's) at ``load``. Converged
         when the residuals meet the tolerances, or, for very stiff parts whose rounding floor lies
         above them, when the increment has fallen below 1e-12 of the length scale with the force
         residual under sqrt(rtol) of the force scale. ``where`` names the point of a continuation in
-        the error message."""
+        the error message. ``max_increment`` [m]: each increment is shortened so that no coordinate
+        moves further (dimensionless ones times the length scale): a damped Newton for a start far
+        from the solution. ``max_iter``: the solver's unless given."""
         q, la = q.copy(), la.copy()
         nq = self.sys.nq
         step = np.inf
         where = where or f"at load {load:.4g}"
-        for it in range(self.max_iter + 1):
+        max_iter = self.max_iter if max_iter is None else max_iter
+        for it in range(max_iter + 1):
             with np.errstate(over="ignore", invalid="ignore"):     # a diverging iterate is caught just below
                 R, g = self.residual(q, la, load, system)
                 fr = float(np.abs(R * self.row_scale).max())
@@ -114,14 +118,17 @@ class StaticSolver:
             stalled = step <= 1e-12 * self.length_scale and fr <= np.sqrt(self.rtol) * self.force_scale
             if gr <= self.gtol and (fr <= self.rtol * self.force_scale or stalled):
                 return StaticState(q, la, it, fr, gr)
-            if it == self.max_iter:
+            if it == max_iter:
                 break
             dx = self._kkt(self.jacobian(q, la, load, system), np.concatenate((R, -g)))
             step = float(np.abs(dx[:nq] * self.coord_scale).max())
+            if max_increment is not None and step > max_increment:
+                dx *= max_increment / step
+                step = max_increment
             q += dx[:nq]
             la += dx[nq:]
         raise ConvergenceError(f"static Newton did not converge {where}: force residual "
-                               f"{fr:.3g} N, constraint residual {gr:.3g} after {self.max_iter} iterations")
+                               f"{fr:.3g} N, constraint residual {gr:.3g} after {max_iter} iterations")
 
     def continuation(self, q, la, at: Callable[[float], tuple[System, float]], s0: float = 0.0, s1: float = 1.0,
                      first_step: float = 0.1, min_step: float = 1e-4, parameter: str = "load") -> StaticState:
