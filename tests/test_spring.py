@@ -99,7 +99,8 @@ def test_the_equilibrium_from_the_loaded_helix_is_the_load_stepping_s(environmen
     stepped = model.solver().continuation(s.q0, np.zeros(s.nla), lambda load: (s, load))
     assert eq.load_steps == 1 and stepped.load_steps > 1
     assert eq.iterations < stepped.iterations / 3          # the point of the estimate (23 against 116)
-    # both converged below 1e-9 of the weight; the soft modes leave the positions a few nm apart
+    # both stop below 1e-9 of the weight, which through the soft modes leaves the positions up to
+    # about 1e-7 m apart (measured here: 3e-15 and 3e-12 m; 7e-7 m for a spring of half the moduli)
     assert np.abs(eq.q - stepped.q).max() < 1e-7
     assert abs(model.bob_coordinates(eq.q)[ALPHA]) > np.pi or not environment
 

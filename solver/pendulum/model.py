@@ -130,7 +130,7 @@ class Pendulum:
 
     def static_equilibrium(self, cache: Cache | None = None) -> StaticState:
         """Newton at full gravity from :meth:`loaded_helix`, no increment longer than an eighth of
-        the coil radius (25 iterations for the paper's spring), or where that fails load stepping
+        the coil radius (23 iterations for the paper's spring), or where that fails load stepping
         from the unloaded helix (116); kept in ``cache`` (by default
         :meth:`wilberviz.solver.pendulum.cache.Cache.default`) under :func:`statics_key`."""
         cache = Cache.default() if cache is None else cache
