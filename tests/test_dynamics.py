@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from wilberviz.solver.pendulum.model import Pendulum
+from wilberviz.solver.solvers.generalized_alpha import NewtonOptions
 from wilberviz.solver.studies.analysis import fit_two_modes
 from wilberviz.solver.studies.simulation import RunSettings, simulate
 
@@ -171,3 +172,26 @@ def test_refreshes_made_ahead_land_on_the_same_steps(model, monkeypatch):
     n, qtol = 400, gi.newton.qtol
     assert np.abs(poses[1.0][:3] - poses[0.0][:3]).max() < n * qtol
     assert np.abs(poses[1.0][3:] - poses[0.0][3:]).max() < n * qtol / model.length_scale
+
+
+@pytest.mark.slow
+def test_stalls_near_the_solution_ride_on_the_kept_matrix(model):
+    # 200 steps of the paper's release at the app's live step, where the increments often stall (grow
+    # past 0.8 of the one before) near the solution: every stall above 10 qtol refreshed (the earlier
+    # rule, stall_refresh = 10) against the default, where a step's first stall below 100 qtol goes
+    # on with the kept matrix. A refresh changes the iteration's path, not the steps' fixed points:
+    # the default makes fewer factorizations (measured: 42 against 60) and the two land within n qtol
+    # of each other (measured: 1e-6 m, 2e-5 rad).
+    from wilberviz.solver.studies.simulation import Run
+
+    poses, factorizations = {}, {}
+    for floor in (10.0, NewtonOptions().stall_refresh):
+        run = Run(model, RunSettings(t_end=0.5, dt=2.5e-3))
+        gi = run.integrator
+        gi.newton = replace(gi.newton, stall_refresh=floor)
+        s = deque(gi.integrate(run.state0, 0.5), maxlen=1).pop()
+        poses[floor], factorizations[floor] = model.bob_coordinates(s.q), gi.stats.factorizations
+    assert factorizations[100.0] < 0.8 * factorizations[10.0], factorizations
+    n, qtol = 200, gi.newton.qtol
+    assert np.abs(poses[100.0][:3] - poses[10.0][:3]).max() < n * qtol
+    assert np.abs(poses[100.0][3:] - poses[10.0][3:]).max() < n * qtol / model.length_scale

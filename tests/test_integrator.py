@@ -218,5 +218,7 @@ def test_bad_error_tolerance():
 def test_bad_newton_options_are_named():
     with pytest.raises(ValueError, match=r"refresh_ahead = -1 is out of range: must be >= 0"):
         NewtonOptions(refresh_ahead=-1)
+    with pytest.raises(ValueError, match=r"stall_refresh = nan is out of range: must be >= 0"):
+        NewtonOptions(stall_refresh=float("nan"))
     with pytest.raises(ValueError, match=r"anderson = -1 is out of range"):
         NewtonOptions(anderson=-1)

@@ -186,14 +186,18 @@ class NewtonOptions:
     scale) is below ``rtol`` times the force scale. The increment test is the one that matters for a
     slender beam: a nanometre of axial strain already costs EA/l * 1e-9 N.
 
-    The kept matrix is refreshed mid-step when an increment exceeds ``contraction`` times the one
-    before, and at the start of a step once it costs more than ``factorization_cost`` iterations'
-    worth (0: only when stalled). Such a start-of-step refresh is made for the configuration
-    ``refresh_ahead`` steps past the step's end, at most half as many as the old matrix served
-    (extrapolated, with the last step's stresses, where the system's iteration matrix takes
-    ``stress_q``; 0: at the step's start), so that the matrix goes stale on both sides of the point it
-    is exact at (docs/performance.md, "Session of 2026-12-24"). ``anderson``: the memory of Anderson
-    acceleration (0: plain simplified Newton). ``predictor``: the start of the iteration from the last steps
+    The kept matrix is refreshed mid-step when an increment above 10 qtol exceeds ``contraction``
+    times the one before, and at the start of a step once it costs more than ``factorization_cost``
+    iterations' worth (0: only when stalled). The first such stall of a step below ``stall_refresh``
+    times qtol, near the solution, passes (not in a retried step): the kept matrix and Anderson
+    acceleration mostly finish the step in about as many iterations, where a fresh matrix cost more
+    than it saved; a second stall refreshes (docs/performance.md, "Seventh session of 2026-12-24").
+    A start-of-step refresh is made for the configuration ``refresh_ahead`` steps past the step's end,
+    at most half as many as the old matrix served (extrapolated, with the last step's stresses, where
+    the system's iteration matrix takes ``stress_q``; 0: at the step's start), so that the matrix goes
+    stale on both sides of the point it is exact at (docs/performance.md, "Session of 2026-12-24").
+    ``anderson``: the memory of Anderson acceleration (0: plain simplified Newton). ``predictor``: the
+    start of the iteration from the last steps
     (:class:`~wilberviz.solver.solvers.prediction.History`: "constant", "linear", "quadratic", or
     "autoregressive": a recurrence fitted to the last steps, which follows the spring's vibration;
     not the default: starting where the vibration would go on, the damped scheme gains energy,
@@ -211,6 +215,7 @@ class NewtonOptions:
     factorization_cost: float = 10.0
     single_precision_solves: bool = True
     refresh_ahead: float = 1.0
+    stall_refresh: float = 100.0
 
     def __post_init__(self):
         if self.predictor not in PREDICTORS:
@@ -221,6 +226,8 @@ class NewtonOptions:
             raise ValueError(f"anderson = {self.anderson!r} is out of range: must be an integer >= 0")
         if not (np.isfinite(self.refresh_ahead) and self.refresh_ahead >= 0):
             raise ValueError(f"refresh_ahead = {self.refresh_ahead!r} is out of range: must be >= 0")
+        if not (np.isfinite(self.stall_refresh) and self.stall_refresh >= 0):
+            raise ValueError(f"stall_refresh = {self.stall_refresh!r} is out of range: must be >= 0")
 
 
 @dataclass
@@ -496,6 +503,7 @@ class GeneralizedAlpha:
         prev = np.inf
         fr = gr = np.nan
         max_iter = o.max_iter if not full else 2 * o.max_iter
+        passed = False               # a stall near the solution let pass (NewtonOptions.stall_refresh)
         for it in range(max_iter + 1):
             udot, la = x[:nq], x[nq:]
             a, q, u = self._kinematics(k, s, udot)
@@ -527,11 +535,14 @@ class GeneralizedAlpha:
                 if gr <= o.gtol:
                     return self._accept(t, q, u, a, udot, la, it + 1, gr), fr, gr
             elif it > 0 and step > o.contraction * prev and step > 10 * o.qtol and (full or not fresh):
-                # the old matrix no longer contracts (a failed attempt refreshes it as often as needed)
-                self._factorize_at(k, s, t, x, double=full)
-                fresh = True
-                stored = slot = 0
-                f_prev = P = None
+                if not (full or passed) and step <= o.stall_refresh * o.qtol:
+                    passed = True            # the first stall near the solution: go on with the matrix
+                else:
+                    # the old matrix no longer contracts (a failed attempt refreshes it as often as needed)
+                    self._factorize_at(k, s, t, x, double=full)
+                    fresh = True
+                    stored = slot = 0
+                    f_prev = P = None
             prev = step
         return None, fr, gr
 
