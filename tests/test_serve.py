@@ -29,11 +29,13 @@ def statics():
 
 
 def play(session, seconds, wall_step=0.05, rate=4.0):
-    """Drive the clock like the player thread does, for ``seconds`` of wall time once the run has its
-    first frame (the static solve comes first; at most a minute on a loaded CI machine)."""
+    """Drive the clock like the player thread does, for ``seconds`` of wall time once the run has a
+    frame past its start (the static solve comes first, then the first steps, which compile the
+    stepping kernels on a fresh checkout: up to two minutes on a loaded CI machine)."""
     session.set_rate(rate)
-    deadline = time.monotonic() + 60
-    while session.worker.first_frame_wall is None and session.worker.status != "failed" and time.monotonic() < deadline:
+    deadline = time.monotonic() + 120
+    w = session.worker
+    while not w.t_computed > 0 and w.status not in ("failed", "finished") and time.monotonic() < deadline:
         time.sleep(0.05)
     out = []
     end = time.monotonic() + seconds
