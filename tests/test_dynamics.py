@@ -184,14 +184,15 @@ def test_stalls_near_the_solution_ride_on_the_kept_matrix(model):
     # of each other (measured: 1e-6 m, 2e-5 rad).
     from wilberviz.solver.studies.simulation import Run
 
+    default = NewtonOptions().stall_refresh
     poses, factorizations = {}, {}
-    for floor in (10.0, NewtonOptions().stall_refresh):
+    for floor in (10.0, default):
         run = Run(model, RunSettings(t_end=0.5, dt=2.5e-3))
         gi = run.integrator
         gi.newton = replace(gi.newton, stall_refresh=floor)
         s = deque(gi.integrate(run.state0, 0.5), maxlen=1).pop()
         poses[floor], factorizations[floor] = model.bob_coordinates(s.q), gi.stats.factorizations
-    assert factorizations[100.0] < 0.8 * factorizations[10.0], factorizations
+    assert factorizations[default] < 0.8 * factorizations[10.0], factorizations
     n, qtol = 200, gi.newton.qtol
-    assert np.abs(poses[100.0][:3] - poses[10.0][:3]).max() < n * qtol
-    assert np.abs(poses[100.0][3:] - poses[10.0][3:]).max() < n * qtol / model.length_scale
+    assert np.abs(poses[default][:3] - poses[10.0][:3]).max() < n * qtol
+    assert np.abs(poses[default][3:] - poses[10.0][3:]).max() < n * qtol / model.length_scale

@@ -503,7 +503,7 @@ class GeneralizedAlpha:
         prev = np.inf
         fr = gr = np.nan
         max_iter = o.max_iter if not full else 2 * o.max_iter
-        passed = False               # a stall near the solution let pass (NewtonOptions.stall_refresh)
+        passed = False               # a stall near the solution went on (NewtonOptions.stall_refresh)
         for it in range(max_iter + 1):
             udot, la = x[:nq], x[nq:]
             a, q, u = self._kinematics(k, s, udot)
