@@ -31,6 +31,13 @@ def paper_2s_coarse(model):
     return simulate(model, RunSettings(t_end=2.0, dt=1e-3, rho_inf=0.5))
 
 
+def assert_within_steps(model, pose, ref, n, qtol, note=""):
+    """Two bob poses after n steps that each stop within about qtol of the exact step: the position
+    within n qtol, the angles within n qtol over the length scale (the test's unit for them)."""
+    assert np.abs(pose[:3] - ref[:3]).max() < n * qtol, note
+    assert np.abs(pose[3:] - ref[3:]).max() < n * qtol / model.length_scale, note
+
+
 def gravity_work(traj):
     Eg = traj.column("E_grav")
     return Eg[0] - Eg.min()
@@ -138,8 +145,7 @@ def test_linear_solvers_land_on_the_same_steps(model):
         poses[key], iterations[key] = model.bob_coordinates(s.q), gi.stats.iterations
     n, ref, qtol = 400, poses[(BandLU, False)], gi.newton.qtol
     for key, pose in poses.items():
-        assert np.abs(pose[:3] - ref[:3]).max() < n * qtol, key
-        assert np.abs(pose[3:] - ref[3:]).max() < n * qtol / model.length_scale, key
+        assert_within_steps(model, pose, ref, n, qtol, key)
         # the rounding of float32 factors barely slows the iteration
         assert iterations[key] <= 1.1 * iterations[(BandLU, False)], key
 
@@ -170,8 +176,7 @@ def test_refreshes_made_ahead_land_on_the_same_steps(model, monkeypatch):
         poses[refresh_ahead] = model.bob_coordinates(s.q)
         assert any(ahead) == (refresh_ahead > 0) and len(ahead) > 3, (refresh_ahead, ahead)
     n, qtol = 400, gi.newton.qtol
-    assert np.abs(poses[1.0][:3] - poses[0.0][:3]).max() < n * qtol
-    assert np.abs(poses[1.0][3:] - poses[0.0][3:]).max() < n * qtol / model.length_scale
+    assert_within_steps(model, poses[1.0], poses[0.0], n, qtol)
 
 
 @pytest.mark.slow
@@ -194,5 +199,4 @@ def test_stalls_near_the_solution_ride_on_the_kept_matrix(model):
         poses[floor], factorizations[floor] = model.bob_coordinates(s.q), gi.stats.factorizations
     assert factorizations[default] < 0.8 * factorizations[10.0], factorizations
     n, qtol = 200, gi.newton.qtol
-    assert np.abs(poses[default][:3] - poses[10.0][:3]).max() < n * qtol
-    assert np.abs(poses[default][3:] - poses[10.0][3:]).max() < n * qtol / model.length_scale
+    assert_within_steps(model, poses[default], poses[10.0], n, qtol)
