@@ -35,6 +35,8 @@ import numba as nb
 import numpy as np
 
 _FAST = {"nsz", "arcp", "contract", "reassoc"}   # (as in blocktri: NaN and inf kept)
+_GJ = 32          # rows of a block being inverted padded to a multiple of this (8 float32 lanes x 4, the
+                  # unrolled width): 54 -> 64 inverts in 0.8 of the time, measured
 _PAD = 16         # stored rows padded with zeros to a multiple of this: the dot products' loops then have
                   # no scalar remainder (54 -> 64: 11 % faster solves than rows of 56, measured)
 
@@ -47,8 +49,10 @@ def _padded(n):
 
 @nb.njit(cache=True, nogil=True, fastmath=_FAST)
 def _invert(S, s, n, ipiv):
-    """S (n x n, row stride s) inverted in place by Gauss-Jordan elimination with partial pivoting:
-    0, or 1 + the column whose pivot is exactly zero (or not finite)."""
+    """S (n x n, row stride s, zero from column n to s) inverted in place by Gauss-Jordan elimination
+    with partial pivoting: 0, or 1 + the column whose pivot is exactly zero (or not finite). The row
+    operations run over whole padded rows (the zeros stay zero): with s a multiple of the loops'
+    unrolled width (:data:`_GJ`) they have no scalar remainder."""
     for j in range(n):
         p, big = j, abs(S[j * s + j])
         for i in range(j + 1, n):
@@ -59,23 +63,23 @@ def _invert(S, s, n, ipiv):
             return j + 1
         ipiv[j] = p
         if p != j:
-            rj, rp = S[j * s:j * s + n], S[p * s:p * s + n]
-            for c in range(n):
+            rj, rp = S[j * s:j * s + s], S[p * s:p * s + s]
+            for c in range(s):
                 rj[c], rp[c] = rp[c], rj[c]
-        rj = S[j * s:j * s + n]
+        rj = S[j * s:j * s + s]
         d = 1.0 / rj[j]
         rj[j] = 1.0
-        for c in range(n):
+        for c in range(s):
             rj[c] *= d
         for i in range(n):
             if i == j:
                 continue
-            ri = S[i * s:i * s + n]
+            ri = S[i * s:i * s + s]
             f = ri[j]
             if f == 0.0:
                 continue
             ri[j] = 0.0
-            for c in range(n):
+            for c in range(s):
                 ri[c] -= f * rj[c]
     for j in range(n - 1, -1, -1):          # the row interchanges, undone on the columns
         p = ipiv[j]
@@ -98,9 +102,10 @@ def _padded_copy(src, rows, cols, dst, pos):
 
 
 @nb.njit(cache=True, nogil=True)
-def _factor(A, data, dest, offs, base, S, T, G, Gnext, ipiv, F, B, fbase, bbase):
+def _factor(A, data, dest, offs, base, S, T, G, Gnext, W, ipiv, F, B, fbase, bbase):
     """Scatter ``data`` into the blocks ``A`` (the work precision, :class:`Thomas`'s layout), then eliminate:
-    S_k = D_k - L_k G_{k-1}, S_k inverted, G_k = S_k^-1 U_k (the products by BLAS). F gets [L_k, S_k^-1]
+    S_k = D_k - L_k G_{k-1}, S_k inverted (in W, :func:`_invert`), G_k = S_k^-1 U_k (the products by
+    BLAS). F gets [L_k, S_k^-1]
     per block, B gets G_k, in the solve's order and precision. 0, or 1 + the position (in the block
     order) of a zero pivot."""
     A[:] = 0.0
@@ -118,9 +123,20 @@ def _factor(A, data, dest, offs, base, S, T, G, Gnext, ipiv, F, B, fbase, bbase)
             Tk = T[:n * n].reshape((n, n))
             np.dot(Lk, G[:m * n].reshape((m, n)), Tk)
             Sk -= Tk
-        info = _invert(S, n, n, ipiv)
+        w = (n + _GJ - 1) // _GJ * _GJ                      # inverted with padded rows (in W)
+        for r in range(n):
+            Wr, Sr = W[r * w:r * w + w], S[r * n:r * n + n]
+            for c in range(n):
+                Wr[c] = Sr[c]
+            for c in range(n, w):
+                Wr[c] = 0.0
+        info = _invert(W, w, n, ipiv)
         if info:
             return offs[k] + info
+        for r in range(n):
+            Wr, Sr = W[r * w:r * w + n], S[r * n:r * n + n]
+            for c in range(n):
+                Sr[c] = Wr[c]
         fp = fbase[k]
         if k > 0:
             m = offs[k] - offs[k - 1]
@@ -230,7 +246,7 @@ class Thomas:
         self.bbase = np.r_[0, np.cumsum(bsize)[:-1]].astype(np.int64)
         bmax = int(b.max())
         self._work = (np.zeros(base[-1], work),) + tuple(np.zeros(bmax * bmax, work) for _ in range(4)) + (
-            np.zeros(bmax, dtype=np.int64),)
+            np.zeros(bmax * ((bmax + _GJ - 1) // _GJ * _GJ), work), np.zeros(bmax, dtype=np.int64))
         self._sizes = (int(fsize.sum()), int(bsize.sum()))
         self._streams = {}
         self.streams = None
@@ -242,8 +258,8 @@ class Thomas:
         if dtype not in self._streams:
             self._streams[dtype] = tuple(np.zeros(size, dtype) for size in self._sizes)
         F, B = self._streams[dtype]
-        A, S, T, G, Gnext, ipiv = self._work
-        info = _factor(A, data, self.dest, self.offs, self.base, S, T, G, Gnext, ipiv, F, B, self.fbase,
+        A, S, T, G, Gnext, W, ipiv = self._work
+        info = _factor(A, data, self.dest, self.offs, self.base, S, T, G, Gnext, W, ipiv, F, B, self.fbase,
                        self.bbase)
         self.streams = None if info else (F, B)
         return int(info)

@@ -857,6 +857,7 @@ class BlockTriLU(PatternLU):
         if single and self._thomas is not None and not self._thomas.factor(
                 np.float32, np.ascontiguousarray(J.data, dtype=np.float64)):
             self._by_thomas = self._single = self._check = True
+            self._chain.drop(np.float64)
             return
         if single and self._factor_in(np.float32, J, raise_singular=False):
             self._single = self._check = True
