@@ -1,12 +1,11 @@
 """Figures of the integrator's sparse LU on the pendulum's Newton matrix: BandLU (LAPACK band LU) against
-BlockTriLU (wilberviz.solver.solvers.blocktri, compiled block-tridiagonal LU: its pivoted chain, and in
-float32 by default block Thomas, wilberviz.solver.solvers.blockinv).
+BlockTriLU (wilberviz.solver.solvers.blocktri, compiled block-tridiagonal LU).
 
 Run: python benchmarks/linalg.py [--mid-run] [--repeat 5]
      OPENBLAS_CORETYPE=Haswell python benchmarks/linalg.py     (another LAPACK kernel for BandLU)
 
 Prints, for float64 and float32 factors of each: the median time of a factorization and of a solve
-(after the first, checked solve), the ratios block/band and Thomas/chain, the blocks found, the largest relative error
+(after the first, checked solve), the ratio new/band, the blocks found, the largest relative error
 of a solve against scipy.linalg.solve (dense; float32: the first solve, refined by the check, and a
 later one), then the lines of ../shared/tools/host-speed.py, to read the figures against the host.
 --mid-run takes the matrix after 0.2 s of integration (the bob turning) instead of at the start.
@@ -82,9 +81,7 @@ def main():
     x_ref = sl.solve(J.toarray(), b)
     err = lambda x: float(np.abs(x - x_ref).max() / np.abs(x_ref).max())  # noqa: E731
 
-    chain = partial(BlockTriLU, thomas=False)
     cases = [(name, cls, single) for name, cls in (("band", BandLU), ("block", BlockTriLU)) for single in (False, True)]
-    cases.insert(3, ("chain", chain, True))         # the block LU's pivoted chain in float32
     lus = {c: c[1](weights=weights) for c in cases}
     errors = {}
     for c, lu in lus.items():                       # warm up (compiles the kernels), first errors
@@ -115,9 +112,6 @@ def main():
     for single in (False, True):
         a, r = med[("block", BlockTriLU, single)], med[("band", BandLU, single)]
         print(f"block / band {'float32' if single else 'float64'}: factor {a[0] / r[0]:.2f}, solve {a[1] / r[1]:.2f}")
-    a, r = med[("block", BlockTriLU, True)], med[("chain", chain, True)]
-    print(f"Thomas / chain float32: factor {a[0] / r[0]:.2f}, solve {a[1] / r[1]:.2f}"
-          f"{'' if lus[('block', BlockTriLU, True)].block_thomas else ' (block float32 did not use Thomas)'}")
     if HOST_SPEED.exists():
         out = subprocess.run([sys.executable, str(HOST_SPEED)], capture_output=True, text=True)
         for line in (out.stdout + out.stderr).splitlines():

@@ -126,28 +126,22 @@ def test_small_swing_has_the_linearized_frequencies(paper_card):
 @pytest.mark.slow
 def test_linear_solvers_land_on_the_same_steps(model):
     # 400 steps of the paper's release with the Newton solves by the block-tridiagonal LU in float32
-    # (the default: block Thomas's factors), by its pivoted chain in float32 and float64, and by the
-    # band LU (the earlier solver) in float32, each against the band LU in float64. Each step stops
-    # within about qtol (1e-7 m) of the exact step, whatever the linear solver, so for this stable
-    # scheme n steps may differ by at most about n qtol.
-    from functools import partial
-
+    # (the default) and float64, and by the band LU (the earlier solver) in float32, each against the
+    # band LU in float64. Each step stops within about qtol (1e-7 m) of the exact step, whatever the
+    # linear solver, so for this stable scheme n steps may differ by at most about n qtol.
     from wilberviz.solver.solvers.blocktri import BlockTriLU
     from wilberviz.solver.solvers.linalg import BandLU
     from wilberviz.solver.studies.simulation import Run
 
-    chain = partial(BlockTriLU, thomas=False)
     poses, iterations = {}, {}
-    for key in ((BandLU, False), (BlockTriLU, True), (chain, True), (BlockTriLU, False), (BandLU, True)):
+    for key in ((BandLU, False), (BlockTriLU, True), (BlockTriLU, False), (BandLU, True)):
         run = Run(model, RunSettings(t_end=0.2, dt=5e-4))
         gi = run.integrator
         gi.linear_solver = key[0]
         gi.newton = replace(gi.newton, single_precision_solves=key[1])
         s = deque(gi.integrate(run.state0, 0.2), maxlen=1).pop()        # the state at 0.2 s
         lu = gi._size(gi.dt).lu                                         # the LU of the step size dt
-        assert isinstance(lu, BlockTriLU if key[0] is chain else key[0]) and lu.solving_in_single == key[1]
-        if isinstance(lu, BlockTriLU):
-            assert lu.block_thomas == (key == (BlockTriLU, True))
+        assert isinstance(lu, key[0]) and lu.solving_in_single == key[1]
         poses[key], iterations[key] = model.bob_coordinates(s.q), gi.stats.iterations
     n, ref, qtol = 400, poses[(BandLU, False)], gi.newton.qtol
     for key, pose in poses.items():

@@ -28,7 +28,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .blockinv import Thomas
 from .linalg import BandLU, PatternLU, band_ordering, bandwidths
 
 # LLVM may reorder sums and contract to FMA, but must keep NaN and inf (no 'nnan'/'ninf'): an exactly
@@ -766,10 +765,7 @@ class BlockTriLU(PatternLU):
 
     The ordering, the blocks and the map from ``J.data`` (CSC, sorted indices) into the block rows are
     rebuilt only when the pattern changes. A singular matrix raises RuntimeError. ``banded`` is False
-    when the pattern went to a BandLU (``fallback``), whose factors and solves it then uses. Factors in
-    single precision are block Thomas's (:mod:`.blockinv`: whole chain blocks merged until each has half
-    the largest's unknowns, no interchanges between block rows; ``thomas``) where its pivot blocks are
-    regular, the pivoted chain's otherwise; double precision is always the chain's.
+    when the pattern went to a BandLU (``fallback``), whose factors and solves it then uses.
 
     >>> A = sp.csc_matrix(np.array([[0.0, 1, 0], [1, 3, 1], [0, 1, 2]]))     # a zero pivot first
     >>> lu = BlockTriLU(); lu.factor(A); bool(np.allclose(A @ lu.solve(np.ones(3)), 1))
@@ -782,15 +778,10 @@ class BlockTriLU(PatternLU):
 
     max_block = 300          # a larger block: the pattern goes to BandLU
     max_flop_ratio = 2.0     # more dense multiply-adds than this times the band LU's: the pattern goes to BandLU
-    thomas_max_block = 128   # single-precision factors by block Thomas for blocks up to this size
 
-    def __init__(self, weights: np.ndarray | None = None, single_tolerance: float = 0.05,
-                 thomas: bool = True):
+    def __init__(self, weights: np.ndarray | None = None, single_tolerance: float = 0.05):
         super().__init__(weights, single_tolerance)
-        self.thomas = thomas
         self._chain = None
-        self._thomas = None
-        self._by_thomas = False        # the current factors are block Thomas's
         self.fallback = None
         self.banded = True
         self._perm = None
@@ -805,11 +796,6 @@ class BlockTriLU(PatternLU):
     def solving_in_single(self) -> bool:
         """The solves of the current factorization use float32 factors."""
         return self.fallback.solving_in_single if self.fallback is not None else self._single
-
-    @property
-    def block_thomas(self) -> bool:
-        """The current factors are block Thomas's (:mod:`.blockinv`), not the pivoted chain's."""
-        return self._by_thomas
 
     @property
     def single_error(self) -> float:
@@ -841,9 +827,6 @@ class BlockTriLU(PatternLU):
         cols = np.repeat(np.arange(n), np.diff(J.indptr))
         self._chain = Chain(inv[J.indices], inv[cols], b)
         self._perm = perm
-        tb = merge_levels(b, int(b.max()) // 2)             # whole chain blocks: the same order serves
-        self._thomas = (Thomas(inv[J.indices], inv[cols], tb, work=np.float32)
-                        if self.thomas and tb.max() <= self.thomas_max_block else None)
 
     # -- factor and solve --------------------------------------------------------------------------
 
@@ -854,11 +837,6 @@ class BlockTriLU(PatternLU):
         if not self.banded:
             self.fallback.factor(J, single=single)
             return
-        if single and self._thomas is not None and not self._thomas.factor(
-                np.float32, np.ascontiguousarray(J.data, dtype=np.float64)):
-            self._by_thomas = self._single = self._check = True
-            self._chain.drop(np.float64)
-            return
         if single and self._factor_in(np.float32, J, raise_singular=False):
             self._single = self._check = True
             self._chain.drop(np.float64)
@@ -867,7 +845,6 @@ class BlockTriLU(PatternLU):
 
     def _factor_in(self, dtype, J: sp.csc_matrix, raise_singular: bool = True) -> bool:
         """J's values into the block rows in ``dtype``, factored; False (or RuntimeError) if singular."""
-        self._by_thomas = False
         info = self._chain.factor(dtype, np.ascontiguousarray(J.data, dtype=np.float64))
         if info:
             if raise_singular:
@@ -876,8 +853,6 @@ class BlockTriLU(PatternLU):
         return True
 
     def _solve_factored(self, b: np.ndarray) -> np.ndarray:
-        if self._by_thomas:
-            return self._thomas.solve(b, self._perm)
         c = self._chain
         F, B, rspan, dinv, ipiv = c.lu
         return _solve(b, self._perm, F, B, rspan, dinv, ipiv, c.meta, c.N)
