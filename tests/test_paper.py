@@ -39,16 +39,20 @@ def test_the_run_beside_computes_what_this_process_computes(tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_both_runs(tmp_path):
+@pytest.mark.parametrize("after", [3.0, 0.0])
+def test_ctrl_c_stops_both_runs(tmp_path, after):
+    # after 3 s both runs step; at once the run beside's process is still importing (seconds on a slow
+    # host), where an interpreter that had not begun with SIGINT ignored printed a KeyboardInterrupt's
+    # traceback (seen in CI; reproduced here twice in two tries)
     out = tmp_path / "fig"
     proc = start_command("paper", "--out", str(out), "--t-end", "20", start_new_session=True)
     try:
         seen = ""
-        while "steps/s" not in seen:              # the first run's bar: both runs are under way
+        while "steps/s" not in seen:              # the first run's bar
             chunk = proc.stderr.read(64)
             assert chunk, "paper ended before its progress bar"
             seen += chunk
-        time.sleep(3.0)
+        time.sleep(after)
         os.killpg(proc.pid, signal.SIGINT)        # as Ctrl-C in a terminal: the whole process group
         t0 = time.monotonic()
         _, err = proc.communicate(timeout=60)
@@ -58,6 +62,7 @@ def test_ctrl_c_stops_both_runs(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert proc.returncode == 130, err
+    err = seen + err
     assert "interrupted: the figure needs whole runs, nothing was written" in err and "Traceback" not in err, err
     assert not (out / "summary.json").exists()
     assert group_gone(proc.pid), "a process of the command's group outlived it"   # the run beside's too

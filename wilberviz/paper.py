@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
 import signal
@@ -83,7 +84,8 @@ def _compute(runs: dict[str, Parameters], st: RunSettings, card) -> dict:
     with ctrl_c_between_steps() as interrupted, \
             ProcessPoolExecutor(1, mp_context=ctx, initializer=_beside_init, initargs=(stop, t_now)) as pool:
         begun = time.perf_counter()
-        beside = pool.submit(_beside, p2, st, card, _label(second, p2))
+        with _started_ignoring_ctrl_c():
+            beside = pool.submit(_beside, p2, st, card, _label(second, p2))
         try:
             out = {first: _results(p1, *_run(p1, st, _label(first, p1, f"; the {second} run beside it")), card)}
             bar = Progress(st.t_end, st.steps, _label(second, p2))
@@ -105,6 +107,19 @@ def _compute(runs: dict[str, Parameters], st: RunSettings, card) -> dict:
         bar.close()
         out[second] = got
     return out
+
+
+@contextlib.contextmanager
+def _started_ignoring_ctrl_c():
+    """Processes started inside begin with SIGINT ignored: a spawned interpreter keeps an ignored
+    SIGINT, so a Ctrl-C while it still imports (seconds on a slow host, before :func:`_beside_init`
+    runs) does not end it with a traceback. The command's own Ctrl-C handler is back afterwards (a
+    Ctrl-C in the few milliseconds of the start is lost)."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 _stop = _t_now = None       # in the process of the run beside: what _beside_init was given
