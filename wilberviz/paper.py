@@ -112,9 +112,9 @@ def _compute(runs: dict[str, Parameters], st: RunSettings, card) -> dict:
 @contextlib.contextmanager
 def _started_ignoring_ctrl_c():
     """Processes started inside begin with SIGINT ignored: a spawned interpreter keeps an ignored
-    SIGINT, so a Ctrl-C while it still imports (seconds on a slow host, before :func:`_beside_init`
-    runs) does not end it with a traceback. The command's own Ctrl-C handler is back afterwards (a
-    Ctrl-C in the few milliseconds of the start is lost)."""
+    SIGINT, so a Ctrl-C does not end it with a traceback, not even while it still imports (seconds on
+    a slow host). The command's own Ctrl-C handler is back afterwards (a Ctrl-C in the few
+    milliseconds of the start is lost)."""
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
@@ -126,10 +126,10 @@ _stop = _t_now = None       # in the process of the run beside: what _beside_ini
 
 
 def _beside_init(stop, t_now) -> None:
-    """The run beside's process: Ctrl-C reaches it with the whole terminal's process group, and the
-    command's process stops it (``stop``) between time steps instead."""
+    """The run beside's process: Ctrl-C reaches it with the whole terminal's process group, but it
+    began with SIGINT ignored (:func:`_started_ignoring_ctrl_c`), and the command's process stops it
+    (``stop``) between time steps instead."""
     global _stop, _t_now
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _stop, _t_now = stop, t_now
 
 
