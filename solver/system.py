@@ -10,35 +10,17 @@ from __future__ import annotations
 
 from collections import defaultdict
 
-import numba as nb
 import numpy as np
 import scipy.sparse as sp
 
 from .discretization.assembly import Assembler
 from .parts.base import Part
-
-
-@nb.njit(cache=True, nogil=True)
-def _rotate_triples(x, triples, R, transpose):
-    """y = x with each index triple's entries turned by its R (by R^T if ``transpose``)."""
-    y = x.copy()
-    for k in range(triples.shape[0]):
-        i0, i1, i2 = triples[k, 0], triples[k, 1], triples[k, 2]
-        v0, v1, v2 = x[i0], x[i1], x[i2]
-        Rk = R[k]
-        if transpose:
-            y[i0] = Rk[0, 0] * v0 + Rk[1, 0] * v1 + Rk[2, 0] * v2
-            y[i1] = Rk[0, 1] * v0 + Rk[1, 1] * v1 + Rk[2, 1] * v2
-            y[i2] = Rk[0, 2] * v0 + Rk[1, 2] * v1 + Rk[2, 2] * v2
-        else:
-            y[i0] = Rk[0, 0] * v0 + Rk[0, 1] * v1 + Rk[0, 2] * v2
-            y[i1] = Rk[1, 0] * v0 + Rk[1, 1] * v1 + Rk[1, 2] * v2
-            y[i2] = Rk[2, 0] * v0 + Rk[2, 1] * v1 + Rk[2, 2] * v2
-    return y
+from .solvers.linalg import rotate_triples
 
 
 class Corotation:
-    """x -> P x and P^T x for P = blockdiag of rotations on index triples (identity elsewhere)."""
+    """x -> P x and P^T x for P = blockdiag of rotations on index triples (identity elsewhere), and
+    the solve ``P J^-1 P^T b`` with an LU of J."""
 
     def __init__(self, triples: np.ndarray, R: np.ndarray):
         self.triples = np.ascontiguousarray(triples, dtype=np.int64)
@@ -47,7 +29,17 @@ class Corotation:
     def apply(self, x: np.ndarray, transpose: bool = False) -> np.ndarray:
         if not len(self.triples):
             return x
-        return _rotate_triples(np.ascontiguousarray(x, dtype=np.float64), self.triples, self.R, transpose)
+        return rotate_triples(np.ascontiguousarray(x, dtype=np.float64), self.triples, self.R, transpose)
+
+    def solve(self, lu, b: np.ndarray) -> np.ndarray:
+        """``P J^-1 P^T b`` for the J that ``lu`` factored (in one compiled call where the LU has
+        ``solve_turned``: :meth:`wilberviz.solver.solvers.linalg.PatternLU.solve_turned`)."""
+        if not len(self.triples):
+            return lu.solve(b)
+        turned = getattr(lu, "solve_turned", None)
+        if turned is None:
+            return self.apply(lu.solve(self.apply(b, transpose=True)))
+        return turned(b, self.triples, self.R)
 
 
 def _as_slice(idx: np.ndarray):

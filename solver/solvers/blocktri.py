@@ -28,7 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .linalg import BandLU, PatternLU, band_ordering, bandwidths
+from .linalg import BandLU, PatternLU, band_ordering, bandwidths, rotate_triples
 
 # LLVM may reorder sums and contract to FMA, but must keep NaN and inf (no 'nnan'/'ninf'): an exactly
 # zero pivot is tested exactly, and a NaN in J reaches the solution.
@@ -683,6 +683,14 @@ def _solve(b, perm, F, B, rspan, dinv, ipiv, meta, nblocks):
     return x
 
 
+@nb.njit(cache=True, nogil=True)
+def _solve_turned(b, triples, R, perm, F, B, rspan, dinv, ipiv, meta, nblocks):
+    """P x with J x = P^T b (:func:`wilberviz.solver.solvers.linalg.rotate_triples` around
+    :func:`_solve`), in one call."""
+    x = _solve(rotate_triples(b, triples, R, True), perm, F, B, rspan, dinv, ipiv, meta, nblocks)
+    return rotate_triples(x, triples, R, False)
+
+
 # ---------------------------------------------------------------------------------------------------
 
 
@@ -864,3 +872,13 @@ class BlockTriLU(PatternLU):
         b = np.ascontiguousarray(b, dtype=np.float64)
         return self._checked(self._solve_factored(b), b, self._solve_factored,
                              lambda: self._factor_in(np.float64, self._J))
+
+    def solve_turned(self, b: np.ndarray, triples: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """:meth:`PatternLU.solve_turned` in one compiled call (but the float32 factors' first solve,
+        which is checked)."""
+        if not self.banded or self._check:
+            return super().solve_turned(b, triples, R)
+        c = self._chain
+        F, B, rspan, dinv, ipiv = c.lu
+        return _solve_turned(np.ascontiguousarray(b, dtype=np.float64), triples, R, self._perm, F, B, rspan,
+                             dinv, ipiv, c.meta, c.N)

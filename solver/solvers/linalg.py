@@ -91,6 +91,25 @@ def _to_band(flat, dest, data):
 _blas_limited = False
 
 
+@nb.njit(cache=True, nogil=True)
+def rotate_triples(x, triples, R, transpose):
+    """y = x with each index triple's entries turned by its R (by R^T if ``transpose``)."""
+    y = x.copy()
+    for k in range(triples.shape[0]):
+        i0, i1, i2 = triples[k, 0], triples[k, 1], triples[k, 2]
+        v0, v1, v2 = x[i0], x[i1], x[i2]
+        Rk = R[k]
+        if transpose:
+            y[i0] = Rk[0, 0] * v0 + Rk[1, 0] * v1 + Rk[2, 0] * v2
+            y[i1] = Rk[0, 1] * v0 + Rk[1, 1] * v1 + Rk[2, 1] * v2
+            y[i2] = Rk[0, 2] * v0 + Rk[1, 2] * v1 + Rk[2, 2] * v2
+        else:
+            y[i0] = Rk[0, 0] * v0 + Rk[0, 1] * v1 + Rk[0, 2] * v2
+            y[i1] = Rk[1, 0] * v0 + Rk[1, 1] * v1 + Rk[1, 2] * v2
+            y[i2] = Rk[2, 0] * v0 + Rk[2, 1] * v1 + Rk[2, 2] * v2
+    return y
+
+
 def single_threaded_blas() -> None:
     """Limit the OpenBLAS libraries loaded in this process (SciPy's, whose LAPACK factors here, and
     NumPy's) to one thread each, once.
@@ -232,6 +251,15 @@ class PatternLU:
         self._J = J
         self._single, self._single_error, self._check = False, np.nan, False
         return J
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def solve_turned(self, b: np.ndarray, triples: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """``P x`` with ``J x = P^T b``, P the rotations ``R`` (k, 3, 3) of the index ``triples`` (k, 3)
+        (:func:`rotate_triples`): the solve with an old J turned to a new configuration."""
+        y = self.solve(rotate_triples(np.ascontiguousarray(b, dtype=np.float64), triples, R, True))
+        return rotate_triples(y, triples, R, False)
 
     def _checked(self, x: np.ndarray, b: np.ndarray, solve, refactor_double) -> np.ndarray:
         """x, or after a float32 factorization's first solve its checked refinement (which may factor
