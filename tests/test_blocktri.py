@@ -12,6 +12,7 @@ from matrices import chain_kkt
 
 import wilberviz.solver.solvers.blocktri as blocktri
 from wilberviz.solver.solvers.blocktri import BlockTriLU
+from wilberviz.solver.solvers.linalg import BandLU
 
 EPS = np.finfo(float).eps
 
@@ -251,3 +252,30 @@ def test_patterns_that_are_not_block_banded():
     assert not lu.banded and lu.fallback is not None and lu.perm is not None
     b = rng.standard_normal(n)
     assert rel_err(lu.solve(b), np.linalg.solve(R.toarray(), b)) <= 1e-10
+
+
+@pytest.mark.parametrize("single", [False, True])
+@pytest.mark.parametrize("make", [BlockTriLU, BandLU], ids=["BlockTriLU", "BandLU"])
+def test_turned_solve_is_the_rotated_dense_solve(make, single):
+    """solve_turned(b, triples, R) = P J^-1 P^T b with P the rotations R on the index triples: the
+    first (checked) float32 solve, a later one, and float64 - against scipy.linalg.solve, to the
+    same bounds as the plain solve (P is orthogonal, so it changes no error)."""
+    rng = np.random.default_rng(11)
+    A = block_banded([9] * 12, 1, rng)
+    n = A.shape[0]
+    triples = rng.permutation(n)[: 3 * (n // 4)].reshape(-1, 3)     # some entries stay unturned
+    R = np.array([sl.expm(np.cross(np.eye(3), rng.standard_normal(3))) for _ in triples])
+    P = np.eye(n)
+    for (i, j, k), Rk in zip(triples, R):
+        P[np.ix_([i, j, k], [i, j, k])] = Rk
+    b = rng.standard_normal(n)
+    x_ref = P @ sl.solve(A.toarray(), P.T @ b)
+    bound = 10 * np.finfo(np.float32).eps * np.linalg.cond(A.toarray()) if single else 1e-11
+    lu = make()
+    lu.factor(A, single=single)
+    first = lu.solve_turned(b, triples, R)
+    assert rel_err(first, x_ref) <= (bound ** 2 if single else bound)
+    again = lu.solve_turned(b, triples, R)
+    assert rel_err(again, x_ref) <= bound
+    plain = lu.solve(P.T @ b)                       # the same factors, turned by hand
+    assert rel_err(again, P @ plain) <= 1e-12
