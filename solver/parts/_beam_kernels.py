@@ -331,47 +331,73 @@ def ortho_forces_jacobian(la, eldof, N, w):
     return Ke
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _polar_in_place(X, c):
+    """X <- its orthogonal polar factor by Newton's iteration X <- (X + X^-T) / 2 (quadratic; X is
+    close to a rotation for weakly orthonormal directors), ``c`` a 3 x 3 scratch for the cofactors
+    (X^-T = c / det X). False where det X <= 0 or the iteration did not settle."""
+    for _ in range(40):
+        c[0, 0] = X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1]
+        c[0, 1] = X[1, 2] * X[2, 0] - X[1, 0] * X[2, 2]
+        c[0, 2] = X[1, 0] * X[2, 1] - X[1, 1] * X[2, 0]
+        c[1, 0] = X[0, 2] * X[2, 1] - X[0, 1] * X[2, 2]
+        c[1, 1] = X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
+        c[1, 2] = X[0, 1] * X[2, 0] - X[0, 0] * X[2, 1]
+        c[2, 0] = X[0, 1] * X[1, 2] - X[0, 2] * X[1, 1]
+        c[2, 1] = X[0, 2] * X[1, 0] - X[0, 0] * X[1, 2]
+        c[2, 2] = X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0]
+        det = X[0, 0] * c[0, 0] + X[0, 1] * c[0, 1] + X[0, 2] * c[0, 2]
+        if not det > 0.0:
+            return False
+        change = 0.0
+        for k in range(3):
+            for j in range(3):
+                x = 0.5 * (X[k, j] + c[k, j] / det)
+                change = max(change, abs(x - X[k, j]))
+                X[k, j] = x
+        if change < 1e-15:
+            return True
+    return False
+
+
 @nb.njit(cache=True, nogil=True)
 def nearest_rotations(d, o):
     """Per node a the rotation R nearest to d_i = R o_i (Procrustes): the orthogonal polar factor of
-    M = sum_i d_i o_i^T, by Newton's iteration X <- (X + X^-T) / 2 (quadratic; M is close to a rotation
-    for weakly orthonormal directors). Returns R (n, 3, 3) and a flag per node: False where det M <= 0
-    or the iteration did not settle (the caller then falls back to an SVD)."""
+    M = sum_i d_i o_i^T (:func:`_polar_in_place`). Returns R (n, 3, 3) and a flag per node: False where
+    det M <= 0 or the iteration did not settle (the caller then falls back to an SVD)."""
     n = d.shape[0]
     R = np.empty((n, 3, 3))
     ok = np.ones(n, dtype=np.bool_)
     X = np.empty((3, 3))
-    c = np.empty((3, 3))                    # cofactors: X^-T = c / det X
+    c = np.empty((3, 3))
     for a in range(n):
         for k in range(3):
             for j in range(3):
                 X[k, j] = d[a, 0, k] * o[a, 0, j] + d[a, 1, k] * o[a, 1, j] + d[a, 2, k] * o[a, 2, j]
-        done = False
-        for _ in range(40):
-            c[0, 0] = X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1]
-            c[0, 1] = X[1, 2] * X[2, 0] - X[1, 0] * X[2, 2]
-            c[0, 2] = X[1, 0] * X[2, 1] - X[1, 1] * X[2, 0]
-            c[1, 0] = X[0, 2] * X[2, 1] - X[0, 1] * X[2, 2]
-            c[1, 1] = X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
-            c[1, 2] = X[0, 1] * X[2, 0] - X[0, 0] * X[2, 1]
-            c[2, 0] = X[0, 1] * X[1, 2] - X[0, 2] * X[1, 1]
-            c[2, 1] = X[0, 2] * X[1, 0] - X[0, 0] * X[1, 2]
-            c[2, 2] = X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0]
-            det = X[0, 0] * c[0, 0] + X[0, 1] * c[0, 1] + X[0, 2] * c[0, 2]
-            if not det > 0.0:
-                break
-            change = 0.0
-            for k in range(3):
-                for j in range(3):
-                    x = 0.5 * (X[k, j] + c[k, j] / det)
-                    change = max(change, abs(x - X[k, j]))
-                    X[k, j] = x
-            if change < 1e-15:
-                done = True
-                break
-        ok[a] = done
+        ok[a] = _polar_in_place(X, c)
         R[a] = X
     return R, ok
+
+
+@nb.njit(cache=True, nogil=True)
+def control_point_rotations(q, q_ref, copies):
+    """:func:`nearest_rotations` of the directors d_i = q[12 a + 3 + 3 i : ...] of every control point
+    a of the flat q (and q_ref), each rotation written ``copies`` times in a row (one per index triple
+    of the point that it turns). Returns R (n copies, 3, 3) and whether every node settled."""
+    n = q.shape[0] // 12
+    R = np.empty((n * copies, 3, 3))
+    X = np.empty((3, 3))
+    c = np.empty((3, 3))
+    all_ok = True
+    for a in range(n):
+        d, o = 12 * a + 3, 12 * a + 3
+        for k in range(3):
+            for j in range(3):
+                X[k, j] = q[d + k] * q_ref[o + j] + q[d + 3 + k] * q_ref[o + 3 + j] + q[d + 6 + k] * q_ref[o + 6 + j]
+        all_ok &= _polar_in_place(X, c)
+        for m in range(copies):
+            R[a * copies + m] = X
+    return R, all_ok
 
 
 @nb.njit(cache=True, nogil=True)
@@ -398,6 +424,14 @@ def inertia_residual(Mb, a, f, f_grav, load):
     for i in range(R.shape[0]):
         R[i] -= f[i] + load * f_grav[i]
     return R
+
+
+@nb.njit(cache=True, nogil=True)
+def newton_residual(q, la, a, Mb, f_grav, load, NT, dNT, wT, JT, G0T, K0T, kGT, kKT, n_ortho):
+    """The beam's Newton residual ``M a - f_int - W la - load f_grav`` and ``g`` in one call:
+    :func:`residual_points` then :func:`inertia_residual`."""
+    f, g, _ = residual_points(q, la, NT, dNT, wT, JT, G0T, K0T, kGT, kKT, n_ortho, True)
+    return inertia_residual(Mb, a, f, f_grav, load), g
 
 
 @nb.njit(cache=True, nogil=True)

@@ -223,12 +223,11 @@ class DirectorBeam(Part):
                                  self._w, self.nq, self.nla)[0]
 
     def residual(self, t, q, u, a, la, load: float = 1.0):
-        """M a - f_int - load f_grav - W la and g in one compiled pass
-        (:func:`wilberviz.solver.parts._beam_kernels.residual_points`; the Part default calls five functions)."""
-        f, g, _ = kern.residual_points(np.ascontiguousarray(q), np.ascontiguousarray(la), *self._point_rule,
-                                       self._n_ortho, True)
-        return kern.inertia_residual(self._M_band, np.ascontiguousarray(a, dtype=np.float64), f, self._f_grav,
-                                     float(load)), g
+        """M a - f_int - load f_grav - W la and g in one compiled call
+        (:func:`wilberviz.solver.parts._beam_kernels.newton_residual`; the Part default calls five functions)."""
+        return kern.newton_residual(np.ascontiguousarray(q), np.ascontiguousarray(la),
+                                    np.ascontiguousarray(a, dtype=np.float64), self._M_band, self._f_grav,
+                                    float(load), *self._point_rule, self._n_ortho)
 
     def W_la_q(self, t, q, la):
         Ke = kern.ortho_forces_jacobian(np.ascontiguousarray(la), self.eldof, self._N, self._w)
@@ -274,23 +273,26 @@ class DirectorBeam(Part):
         E_kin = kern.kinetic_energy(self._M_band, np.ascontiguousarray(u, dtype=np.float64))
         return {"E_kin_spring": E_kin, "E_strain": self.strain_energy(q), "E_grav": -self._f_grav @ q}
 
-    def node_rotations(self, q_ref, q) -> np.ndarray:
+    def node_rotations(self, q_ref, q, copies: int = 1) -> np.ndarray:
         """Per control point the rotation R (nbasis, 3, 3) nearest to d_i(q) = R d_i(q_ref) (Procrustes,
-        compiled polar decomposition; an SVD where that does not apply)."""
+        compiled polar decomposition; an SVD where that does not apply), each repeated ``copies``
+        times in a row."""
+        R, all_ok = kern.control_point_rotations(np.ascontiguousarray(q, dtype=np.float64),
+                                                 np.ascontiguousarray(q_ref, dtype=np.float64), copies)
+        if all_ok:
+            return R
         d = np.ascontiguousarray(q.reshape(-1, 12)[:, 3:12]).reshape(-1, 3, 3)
         o = np.ascontiguousarray(q_ref.reshape(-1, 12)[:, 3:12]).reshape(-1, 3, 3)
         R, ok = kern.nearest_rotations(d, o)
-        if not ok.all():
-            bad = ~ok
-            U, _, Vt = np.linalg.svd(np.einsum("aik,aij->akj", d[bad], o[bad]))
-            flip = np.linalg.det(U @ Vt) < 0
-            U[flip, :, -1] *= -1
-            R[bad] = U @ Vt
-        return R
+        bad = ~ok
+        U, _, Vt = np.linalg.svd(np.einsum("aik,aij->akj", d[bad], o[bad]))
+        flip = np.linalg.det(U @ Vt) < 0
+        U[flip, :, -1] *= -1
+        R[bad] = U @ Vt
+        return np.repeat(R, copies, axis=0) if copies > 1 else R
 
     def corotation(self, q_ref, q):
-        R = self.node_rotations(q_ref, q)
-        return self._triples, np.repeat(R, 4, axis=0), NO_TRIPLES, NO_ROTATIONS
+        return self._triples, self.node_rotations(q_ref, q, 4), NO_TRIPLES, NO_ROTATIONS
 
     # -- node frames for joints ----------------------------------------------------------------
     def node_dofs(self, node: int) -> np.ndarray:
