@@ -4,11 +4,12 @@ Run: python benchmarks/paper_run.py [--t-end 20] [--dt 5e-4] [--account | --prof
 Prints the preparation time (static equilibrium, initial accelerations), wall time, steps/s,
 real-time factor, Newton iterations per step, factorizations, substeps, peak RSS and the host-speed
 lines. Where the time goes: with --account each compiled kernel called from Python is timed by a
-clock around the call (about 0.3 us a call, some 2 % of the run), which splits the run into the
-linear algebra (factorizations, solves), the Newton matrix's kernels, the other kernels, and the
-Python around them (with the kernels' call overhead); with --profile cProfile's own times and the top
-functions (cProfile slows the Python part by some 20 %, so its split overstates Python). ``--save`` keeps the bob's path
-(t, x, y, z, alpha, beta, gamma per step) for comparing two solvers.
+clock around the call, which splits the run into the linear algebra (factorizations, solves), the
+Newton matrix's kernels, the other kernels, and the Python around them with the calls' own cost (the
+clock adds about 1.3 us a call, some 3 % of the paper run, mostly to that last line); with --profile
+cProfile's own times and the top functions (cProfile slows the Python part by some 20 %, so its split
+overstates Python). ``--save`` keeps the bob's path (t, x, y, z, alpha, beta, gamma per step) for
+comparing two solvers.
 """
 
 import argparse

@@ -390,10 +390,10 @@ def control_point_rotations(q, q_ref, copies):
     c = np.empty((3, 3))
     all_ok = True
     for a in range(n):
-        d, o = 12 * a + 3, 12 * a + 3
+        i = 12 * a + 3                      # d1 of control point a; d2, d3 follow
         for k in range(3):
             for j in range(3):
-                X[k, j] = q[d + k] * q_ref[o + j] + q[d + 3 + k] * q_ref[o + 3 + j] + q[d + 6 + k] * q_ref[o + 6 + j]
+                X[k, j] = q[i + k] * q_ref[i + j] + q[i + 3 + k] * q_ref[i + 3 + j] + q[i + 6 + k] * q_ref[i + 6 + j]
         all_ok &= _polar_in_place(X, c)
         for m in range(copies):
             R[a * copies + m] = X
