@@ -32,14 +32,15 @@ class Corotation:
         return rotate_triples(np.ascontiguousarray(x, dtype=np.float64), self.triples, self.R, transpose)
 
     def solve(self, lu, b: np.ndarray) -> np.ndarray:
-        """``P J^-1 P^T b`` for the J that ``lu`` factored (in one compiled call where the LU has
-        ``solve_turned``: :meth:`wilberviz.solver.solvers.linalg.PatternLU.solve_turned`)."""
+        """``P J^-1 P^T b`` for the J that ``lu`` factored: in one compiled call where the LU can
+        (:meth:`wilberviz.solver.solvers.blocktri.BlockTriLU.solve_turned`), else turn, solve, turn back."""
         if not len(self.triples):
             return lu.solve(b)
         turned = getattr(lu, "solve_turned", None)
-        if turned is None:
-            return self.apply(lu.solve(self.apply(b, transpose=True)))
-        return turned(b, self.triples, self.R)
+        x = None if turned is None else turned(b, self.triples, self.R)
+        if x is None:
+            x = self.apply(lu.solve(self.apply(b, transpose=True)))
+        return x
 
 
 def _as_slice(idx: np.ndarray):

@@ -13,6 +13,7 @@ from matrices import chain_kkt
 import wilberviz.solver.solvers.blocktri as blocktri
 from wilberviz.solver.solvers.blocktri import BlockTriLU
 from wilberviz.solver.solvers.linalg import BandLU
+from wilberviz.solver.system import Corotation
 
 EPS = np.finfo(float).eps
 
@@ -257,9 +258,10 @@ def test_patterns_that_are_not_block_banded():
 @pytest.mark.parametrize("single", [False, True])
 @pytest.mark.parametrize("make", [BlockTriLU, BandLU], ids=["BlockTriLU", "BandLU"])
 def test_turned_solve_is_the_rotated_dense_solve(make, single):
-    """solve_turned(b, triples, R) = P J^-1 P^T b with P the rotations R on the index triples: the
-    first (checked) float32 solve, a later one, and float64 - against scipy.linalg.solve, to the
-    same bounds as the plain solve (P is orthogonal, so it changes no error)."""
+    """Corotation.solve(lu, b) = P J^-1 P^T b with P the rotations R on the index triples: the first
+    (checked) float32 solve, a later one, and float64, against scipy.linalg.solve, to the same bounds
+    as the plain solve (P is orthogonal, so it changes no error). BlockTriLU turns and solves in one
+    kernel (solve_turned) except at the checked first solve; BandLU turns, solves and turns back."""
     rng = np.random.default_rng(11)
     A = block_banded([9] * 12, 1, rng)
     n = A.shape[0]
@@ -268,14 +270,18 @@ def test_turned_solve_is_the_rotated_dense_solve(make, single):
     P = np.eye(n)
     for (i, j, k), Rk in zip(triples, R):
         P[np.ix_([i, j, k], [i, j, k])] = Rk
+    turn = Corotation(triples, R)
     b = rng.standard_normal(n)
     x_ref = P @ sl.solve(A.toarray(), P.T @ b)
     bound = 10 * np.finfo(np.float32).eps * np.linalg.cond(A.toarray()) if single else 1e-11
     lu = make()
     lu.factor(A, single=single)
-    first = lu.solve_turned(b, triples, R)
+    if make is BlockTriLU:
+        assert (lu.solve_turned(b, turn.triples, turn.R) is None) == single     # the check comes first
+    first = turn.solve(lu, b)
     assert rel_err(first, x_ref) <= (bound ** 2 if single else bound)
-    again = lu.solve_turned(b, triples, R)
+    if make is BlockTriLU:
+        assert lu.solve_turned(b, turn.triples, turn.R) is not None
+    again = turn.solve(lu, b)
     assert rel_err(again, x_ref) <= bound
-    plain = lu.solve(P.T @ b)                       # the same factors, turned by hand
-    assert rel_err(again, P @ plain) <= 1e-12
+    assert rel_err(again, P @ lu.solve(P.T @ b)) <= 1e-12         # the same factors, turned by hand

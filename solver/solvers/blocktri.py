@@ -873,11 +873,12 @@ class BlockTriLU(PatternLU):
         return self._checked(self._solve_factored(b), b, self._solve_factored,
                              lambda: self._factor_in(np.float64, self._J))
 
-    def solve_turned(self, b: np.ndarray, triples: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """:meth:`PatternLU.solve_turned` in one compiled call (but the float32 factors' first solve,
-        which is checked)."""
+    def solve_turned(self, b: np.ndarray, triples: np.ndarray, R: np.ndarray) -> np.ndarray | None:
+        """``P x`` with ``J x = P^T b``, P the rotations ``R`` (k, 3, 3) of the index ``triples`` (k, 3)
+        (:func:`wilberviz.solver.solvers.linalg.rotate_triples`), in one compiled call; None where that
+        does not apply (the float32 factors' first solve, which is checked, or a BandLU fallback)."""
         if not self.banded or self._check:
-            return super().solve_turned(b, triples, R)
+            return None
         c = self._chain
         F, B, rspan, dinv, ipiv = c.lu
         return _solve_turned(np.ascontiguousarray(b, dtype=np.float64), triples, R, self._perm, F, B, rspan,

@@ -50,8 +50,9 @@ class ConstrainedSystem(Protocol):
 class Corotating(Protocol):
     """A system that says how its vectors turn between two configurations: an orthogonal map P
     (``P.apply(x, transpose=False)``) with J(q) ~ P J(q_ref) P^T, exact for a rigid rotation of
-    everything. It lets an old factorization of the iteration matrix follow a body that turns. A P
-    may also offer ``P.solve(lu, b)`` = P J^-1 P^T b in fewer calls."""
+    everything, and ``P.solve(lu, b)`` = P J(q_ref)^-1 P^T b with ``lu`` J(q_ref)'s
+    :class:`LinearSolver` (:class:`wilberviz.solver.system.Corotation`). It lets an old
+    factorization of the iteration matrix follow a body that turns."""
 
     def corotation(self, q_ref: np.ndarray, q: np.ndarray): ...
 

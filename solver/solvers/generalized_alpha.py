@@ -482,9 +482,7 @@ class GeneralizedAlpha:
             return k.lu.solve(rhs), None
         if P is None:
             P = self.system.corotation(k.factored_q, q)
-        if hasattr(P, "solve"):
-            return P.solve(k.lu, rhs), P
-        return P.apply(k.lu.solve(P.apply(rhs, transpose=True))), P
+        return P.solve(k.lu, rhs), P
 
     def _predict(self, k: _StepSize, s: State) -> np.ndarray:
         """Start of the iteration: (v', la) extrapolated from the last steps of this size

@@ -252,15 +252,6 @@ class PatternLU:
         self._single, self._single_error, self._check = False, np.nan, False
         return J
 
-    def solve(self, b: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
-
-    def solve_turned(self, b: np.ndarray, triples: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """``P x`` with ``J x = P^T b``, P the rotations ``R`` (k, 3, 3) of the index ``triples`` (k, 3)
-        (:func:`rotate_triples`): the solve with an old J turned to a new configuration."""
-        y = self.solve(rotate_triples(np.ascontiguousarray(b, dtype=np.float64), triples, R, True))
-        return rotate_triples(y, triples, R, False)
-
     def _checked(self, x: np.ndarray, b: np.ndarray, solve, refactor_double) -> np.ndarray:
         """x, or after a float32 factorization's first solve its checked refinement (which may factor
         J again in double precision by ``refactor_double()``)."""
